@@ -1,0 +1,1 @@
+"""The ``pdg`` command-line tool: puts the guidance service, vehicle and protocol together."""

@@ -1,0 +1,94 @@
+"""``pdg simulate``: the closed loop in-process over a scenario's cases, no network."""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, TextIO
+
+from pdg.closed_loop import EpisodeResult, fly, ic_rng
+from pdg.records import Record, format_case_table, make_record
+from service.guidance import make_law
+from sim_vehicle.scenario import Scenario, load_scenario
+
+
+@dataclass(frozen=True)
+class SimulateConfig:
+    law: str = "critic"
+    cases: tuple[int, ...] | None = None
+    scenario_path: Path | None = None
+    seed: int = 0
+    disturbance: bool = True
+    law_params: dict[str, Any] = field(default_factory=dict)
+    json_path: str | None = None
+    plots_dir: Path | None = None
+    quiet: bool = False
+
+
+@dataclass(frozen=True)
+class CaseRun:
+    case_id: int
+    name: str
+    records: list[Record]
+    results: list[EpisodeResult]
+
+
+def run_cases(
+    config: SimulateConfig, scenario: Scenario, progress: TextIO | None = None
+) -> list[CaseRun]:
+    """Fly every IC of the selected cases and return records and trajectories."""
+    if not config.disturbance:
+        scenario = replace(scenario, disturbance=scenario.disturbance.off)
+    law = make_law(config.law, **config.law_params)
+    ids = config.cases or tuple(c.id for c in scenario.cases)
+    total = sum(len(scenario.case(i).initial_states) for i in ids)
+    done = 0
+    runs = []
+    for case_id in ids:
+        case = scenario.case(case_id)
+        records, results = [], []
+        for i, ic in enumerate(case.initial_states):
+            result = fly(
+                law,
+                scenario.vehicle,
+                scenario.mission,
+                scenario.disturbance,
+                ic,
+                ic_rng(config.seed, case_id, i),
+            )
+            results.append(result)
+            records.append(make_record(case_id, i, config.law, config.seed, ic, result))
+            done += 1
+            if progress is not None:
+                progress.write(f"\r{config.law} seed {config.seed}: {done}/{total} descents")
+                progress.flush()
+        runs.append(CaseRun(case_id, case.name, records, results))
+    if progress is not None:
+        progress.write("\n")
+    return runs
+
+
+def run(config: SimulateConfig) -> int:
+    """Run, print one table per case, write JSON and plots. Returns the process exit code."""
+    scenario = load_scenario(config.scenario_path)
+    json_to_stdout = config.json_path == "-"
+    table_out = sys.stderr if json_to_stdout else sys.stdout
+    runs = run_cases(config, scenario, None if config.quiet else sys.stderr)
+    for cr in runs:
+        print(format_case_table(cr.case_id, cr.name, cr.records), file=table_out)
+        print(file=table_out)
+    records = [r for cr in runs for r in cr.records]
+    if config.json_path is not None:
+        text = json.dumps(records, indent=1)
+        if json_to_stdout:
+            sys.stdout.write(text + "\n")
+        else:
+            Path(config.json_path).write_text(text + "\n")
+    if config.plots_dir is not None:
+        from pdg.plots import write_case_figures
+
+        for cr in runs:
+            write_case_figures(cr, scenario, config.plots_dir)
+    return 0

@@ -1,0 +1,29 @@
+"""Guidance laws (pure cores): no I/O, no clocks, no logging.
+
+Laws are selected by name through :func:`make_law`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pdg.errors import UnknownLawError
+from service.guidance.critic import Critic
+from service.guidance.law import GuidanceLaw
+from service.guidance.paper_critic import PaperCritic
+from service.guidance.zemzev import ZemZev
+
+LAWS: dict[str, type] = {law.name: law for law in (PaperCritic, Critic, ZemZev)}
+
+
+def make_law(name: str, **params: Any) -> GuidanceLaw:
+    """Build the law registered under ``name`` with optional parameter overrides."""
+    try:
+        cls = LAWS[name]
+    except KeyError:
+        raise UnknownLawError(f"unknown law {name!r}; choose one of {sorted(LAWS)}") from None
+    law: GuidanceLaw = cls(**params)
+    return law
+
+
+__all__ = ["LAWS", "GuidanceLaw", "make_law"]

@@ -1,0 +1,1 @@
+"""The SITL lander: truth dynamics, disturbances and scenarios (pure core, no I/O)."""

@@ -1,0 +1,31 @@
+"""External disturbance acceleration of Sec. 4: d = A sin(w t) + N(0, sigma) per axis.
+
+The noise is drawn once per control sample from a seeded generator and held over the sample;
+the sinusoid is evaluated at the continuous sub-step time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim_vehicle.scenario import Disturbance
+
+
+@dataclass(frozen=True)
+class DisturbanceSample:
+    """The disturbance over one control sample: a sinusoid plus a held noise vector."""
+
+    model: Disturbance
+    noise_m_s2: NDArray[np.float64]
+
+    def at(self, t_s: float) -> NDArray[np.float64]:
+        m = self.model
+        return m.amplitude_m_s2 * np.sin(m.frequency_rad_s * t_s) + self.noise_m_s2
+
+
+def draw(model: Disturbance, rng: np.random.Generator) -> DisturbanceSample:
+    """Draw the held noise for the next control sample (always draws, so streams stay aligned)."""
+    return DisturbanceSample(model, model.sigma_m_s2 * rng.standard_normal(2))

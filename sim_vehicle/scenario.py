@@ -1,0 +1,266 @@
+"""Scenario data: vehicle, mission, disturbance and initial conditions, loaded from TOML.
+
+Every field is validated at load time; a bad file raises :class:`pdg.errors.ConfigError`
+naming the offending field (for example ``vehicle.isp_s``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from pdg.errors import ConfigError
+
+G0_M_S2 = 9.807
+"""Standard gravity used to turn specific impulse into exhaust velocity, c = g0 Isp (Sec. 2.1)."""
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """Lander mass properties and thrust box limits (eqs. 1, 6, 7)."""
+
+    wet_mass_kg: float
+    propellant_kg: float
+    isp_s: float
+    fx_max_n: float
+    fz_max_n: float
+
+    @property
+    def dry_mass_kg(self) -> float:
+        return self.wet_mass_kg - self.propellant_kg
+
+    @property
+    def exhaust_velocity_m_s(self) -> float:
+        return G0_M_S2 * self.isp_s
+
+
+@dataclass(frozen=True)
+class Mission:
+    """Fixed-final-time landing mission: target r* = [target_x_m, zf_m] at tf_s (Sec. 2.1, 2.3)."""
+
+    tf_s: float
+    zf_m: float
+    glide_slope_deg: float
+    gravity_m_s2: float
+    target_x_m: float = 0.0
+    dt_s: float = 0.1
+    substeps: int = 10
+
+    @property
+    def glide_slope_rad(self) -> float:
+        return math.radians(self.glide_slope_deg)
+
+    @property
+    def steps(self) -> int:
+        return round(self.tf_s / self.dt_s)
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """d = amplitude sin(frequency t) + N(0, sigma) per axis, noise held per sample (Sec. 4)."""
+
+    amplitude_m_s2: float = 0.5
+    frequency_rad_s: float = 0.2
+    sigma_m_s2: float = 0.1
+
+    @property
+    def off(self) -> Disturbance:
+        return Disturbance(0.0, self.frequency_rad_s, 0.0)
+
+
+@dataclass(frozen=True)
+class InitialState:
+    rx_m: float
+    rz_m: float
+    vx_m_s: float
+    vz_m_s: float
+
+
+@dataclass(frozen=True)
+class Case:
+    id: int
+    name: str
+    initial_states: tuple[InitialState, ...]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    vehicle: Vehicle
+    mission: Mission
+    disturbance: Disturbance
+    cases: tuple[Case, ...]
+
+    def case(self, case_id: int) -> Case:
+        for c in self.cases:
+            if c.id == case_id:
+                return c
+        raise ConfigError("cases", f"no case with id {case_id}; have {[c.id for c in self.cases]}")
+
+
+def _number(table: Mapping[str, Any], key: str, path: str) -> float:
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{path}.{key}", f"must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ConfigError(f"{path}.{key}", f"must be finite, got {value!r}")
+    return float(value)
+
+
+def _build(cls: type, table: Any, path: str) -> Any:
+    """Build a frozen dataclass of numbers from a TOML table, rejecting unknown or missing keys."""
+    if not isinstance(table, Mapping):
+        raise ConfigError(path, f"must be a table, got {type(table).__name__}")
+    known = {f.name: f for f in fields(cls)}
+    for key in table:
+        if key not in known:
+            raise ConfigError(f"{path}.{key}", f"unknown field; expected one of {sorted(known)}")
+    values: dict[str, Any] = {}
+    for name, f in known.items():
+        if name not in table:
+            if f.default is f.default_factory:  # both MISSING: no default
+                raise ConfigError(f"{path}.{name}", "missing required field")
+            continue
+        if f.type == "int":
+            v = table[name]
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ConfigError(f"{path}.{name}", f"must be an integer, got {v!r}")
+            values[name] = v
+        else:
+            values[name] = _number(table, name, path)
+    return cls(**values)
+
+
+def _positive(path: str, value: float) -> None:
+    if value <= 0:
+        raise ConfigError(path, f"must be > 0, got {value!r}")
+
+
+def _validate(vehicle: Vehicle, mission: Mission, disturbance: Disturbance) -> None:
+    for name in ("wet_mass_kg", "propellant_kg", "isp_s", "fx_max_n", "fz_max_n"):
+        _positive(f"vehicle.{name}", getattr(vehicle, name))
+    if vehicle.propellant_kg >= vehicle.wet_mass_kg:
+        raise ConfigError("vehicle.propellant_kg", "must be less than vehicle.wet_mass_kg")
+    for name in ("tf_s", "dt_s", "gravity_m_s2"):
+        _positive(f"mission.{name}", getattr(mission, name))
+    if mission.zf_m < 0:
+        raise ConfigError("mission.zf_m", f"must be >= 0, got {mission.zf_m!r}")
+    if not 0 < mission.glide_slope_deg < 90:
+        raise ConfigError("mission.glide_slope_deg", "must lie in (0, 90) degrees from vertical")
+    if mission.substeps < 1:
+        raise ConfigError("mission.substeps", f"must be >= 1, got {mission.substeps!r}")
+    if abs(mission.steps * mission.dt_s - mission.tf_s) > 1e-9 * mission.tf_s:
+        raise ConfigError("mission.dt_s", "tf_s must be a whole number of control samples")
+    if disturbance.sigma_m_s2 < 0:
+        raise ConfigError("disturbance.sigma_m_s2", "must be >= 0")
+    if disturbance.frequency_rad_s < 0:
+        raise ConfigError("disturbance.frequency_rad_s", "must be >= 0")
+
+
+def _axis_values(spec: Any, path: str) -> list[float]:
+    """A grid axis: a number, a list of numbers, or an inclusive {start, stop, step} range."""
+    if isinstance(spec, Mapping):
+        for key in spec:
+            if key not in ("start", "stop", "step"):
+                raise ConfigError(f"{path}.{key}", "unknown range key; use start, stop, step")
+        for key in ("start", "stop", "step"):
+            if key not in spec:
+                raise ConfigError(f"{path}.{key}", "missing range key")
+        start, stop, step = (_number(spec, k, path) for k in ("start", "stop", "step"))
+        if step <= 0 or stop < start:
+            raise ConfigError(path, "range needs step > 0 and stop >= start")
+        n = math.floor((stop - start) / step + 1e-9) + 1
+        return [start + i * step for i in range(n)]
+    if isinstance(spec, list):
+        if not spec:
+            raise ConfigError(path, "list must not be empty")
+        return [_number({str(i): v}, str(i), path) for i, v in enumerate(spec)]
+    return [_number({"v": spec}, "v", path)]
+
+
+_STATE_KEYS = ("rx_m", "rz_m", "vx_m_s", "vz_m_s")
+
+
+def _initial_states(table: Mapping[str, Any], path: str) -> tuple[InitialState, ...]:
+    states: list[InitialState] = []
+    if "grid" in table:
+        grid = table["grid"]
+        if not isinstance(grid, Mapping):
+            raise ConfigError(f"{path}.grid", "must be a table")
+        for key in grid:
+            if key not in _STATE_KEYS:
+                raise ConfigError(f"{path}.grid.{key}", f"unknown axis; expected {_STATE_KEYS}")
+        missing = [k for k in _STATE_KEYS if k not in grid]
+        if missing:
+            raise ConfigError(f"{path}.grid.{missing[0]}", "missing grid axis")
+        axes = [_axis_values(grid[k], f"{path}.grid.{k}") for k in _STATE_KEYS]
+        states += [InitialState(*combo) for combo in itertools.product(*axes)]
+    for i, row in enumerate(table.get("initial_states", [])):
+        states.append(_build(InitialState, row, f"{path}.initial_states[{i}]"))
+    if not states:
+        raise ConfigError(path, "needs a grid or a list of initial_states")
+    return tuple(states)
+
+
+def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenario:
+    """Validate a parsed TOML document and build a :class:`Scenario`."""
+    try:
+        for key in data:
+            if key not in ("vehicle", "mission", "disturbance", "cases"):
+                raise ConfigError(key, "unknown section")
+        for key in ("vehicle", "mission", "cases"):
+            if key not in data:
+                raise ConfigError(key, "missing section")
+        vehicle = _build(Vehicle, data["vehicle"], "vehicle")
+        mission = _build(Mission, data["mission"], "mission")
+        disturbance = _build(Disturbance, data.get("disturbance", {}), "disturbance")
+        _validate(vehicle, mission, disturbance)
+        raw_cases = data["cases"]
+        if not isinstance(raw_cases, list) or not raw_cases:
+            raise ConfigError("cases", "must be a non-empty array of tables [[cases]]")
+        cases = []
+        for i, raw in enumerate(raw_cases):
+            path = f"cases[{i}]"
+            if not isinstance(raw, Mapping):
+                raise ConfigError(path, "must be a table")
+            for key in raw:
+                if key not in ("id", "name", "grid", "initial_states"):
+                    raise ConfigError(f"{path}.{key}", "unknown field")
+            case_id = raw.get("id", i + 1)
+            if isinstance(case_id, bool) or not isinstance(case_id, int):
+                raise ConfigError(f"{path}.id", f"must be an integer, got {case_id!r}")
+            name = raw.get("name", f"case {case_id}")
+            if not isinstance(name, str):
+                raise ConfigError(f"{path}.name", "must be a string")
+            cases.append(Case(case_id, name, _initial_states(raw, path)))
+        ids = [c.id for c in cases]
+        if len(set(ids)) != len(ids):
+            raise ConfigError("cases", f"case ids must be unique, got {ids}")
+    except ConfigError as err:
+        if source and err.source is None:
+            raise ConfigError(err.field, str(err).split(": ", 1)[1], source) from None
+        raise
+    return Scenario(vehicle, mission, disturbance, tuple(cases))
+
+
+def load_scenario(path: str | Path | None = None) -> Scenario:
+    """Load a scenario TOML file; ``None`` loads the paper's scenario shipped with the package."""
+    if path is None:
+        text = resources.files("sim_vehicle").joinpath("scenarios/paper.toml").read_text()
+        source = "paper.toml"
+    else:
+        source = str(path)
+        try:
+            text = Path(path).read_text()
+        except OSError as err:
+            raise ConfigError("file", f"cannot read scenario: {err.strerror}", source) from err
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError("toml", str(err), source) from err
+    return parse_scenario(data, source)
