@@ -37,6 +37,7 @@ def case_summary(records: Sequence[Record]) -> dict[str, Any]:
     return {
         "n": n,
         "landed": sum(r["landed"] for r in records),
+        "precise": sum(r["precise"] for r in records),
         "crashed": sum(r["crashed"] for r in records),
         "cone_violations": sum(r["cone_violated"] for r in records),
         "max_miss_m": max(r["miss_m"] for r in records),
@@ -65,7 +66,8 @@ def format_case_table(case_id: int, name: str, records: Sequence[Record]) -> str
         )
     s = case_summary(records)
     lines.append(
-        f"landed {s['landed']}/{s['n']}, crashed {s['crashed']}, cone violations "
+        f"landed {s['landed']}/{s['n']}, precise {s['precise']}/{s['n']}, crashed {s['crashed']}, "
+        f"cone violations "
         f"{s['cone_violations']}, max miss {s['max_miss_m']:.4f} m, max |v_f| "
         f"{s['max_speed_m_s']:.3f} m/s, fuel {_span([r['fuel_kg'] for r in records], '.0f')} kg"
     )

@@ -5,6 +5,7 @@
   * at tf, ||r - r*|| <= 1 m and ||v|| <= 1 m/s;
   * the glide-slope margin tan(theta)(rz - zf) - |rx - x*| >= -0.5 m at every sample;
   * every commanded thrust lies inside the box (eqs. 6, 7).
+``precise`` is the first two conditions alone (a precision landing, cone and box aside).
 ``crashed`` means ground contact (rz <= 0) at any sample. A thrust axis counts as saturated
 in a sample when its command is within 1 % of its limit.
 """
@@ -43,6 +44,7 @@ class Trajectory:
 @dataclass(frozen=True)
 class Outcome:
     landed: bool
+    precise: bool
     crashed: bool
     below_floor: bool
     miss_m: float
@@ -90,17 +92,17 @@ def evaluate(trajectory: Trajectory, vehicle: Vehicle, mission: Mission) -> Outc
     dt = np.diff(tr.t_s)
     sat_s = (saturated * dt[: len(saturated), None]).sum(axis=0)
     cone_violated = min_margin < -CONE_TOLERANCE_M
-    landed = (
+    precise = (
         reached_tf
         and not below_floor
         and not crashed
         and miss <= MISS_TOLERANCE_M
         and speed <= SPEED_TOLERANCE_M_S
-        and not cone_violated
-        and not box_violated
     )
+    landed = precise and not cone_violated and not box_violated
     return Outcome(
         landed=bool(landed),
+        precise=bool(precise),
         crashed=crashed,
         below_floor=below_floor,
         miss_m=miss,

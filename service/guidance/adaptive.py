@@ -44,17 +44,29 @@ def adapt(
     gain: Array,
     integrator: WeightIntegrator = "implicit-euler",
 ) -> AdaptiveState:
-    """Advance eqs. (29) and (31) by ``dt_s`` with Xi, Theta held; ``gain`` is diag(M)."""
-    if dt_s <= 0.0:
+    """Advance eqs. (29) and (31) by ``dt_s`` with Xi, Theta held; ``gain`` is diag(M).
+
+    A step whose forcing or result is not finite (overflow at absurd states) leaves the state
+    unchanged, so one bad sample can never poison the weights.
+    """
+    if dt_s <= 0.0 or not (np.all(np.isfinite(xi)) and math.isfinite(theta)):
         return state
     decay = math.exp(-cl * dt_s)
     blend = (1.0 - decay) / cl
     eta1 = decay * state.eta1 + blend * np.outer(xi, xi)
     eta2 = decay * state.eta2 + blend * xi * theta
     w = state.weights
-    if integrator == "implicit-euler":
-        lhs = np.eye(len(w)) + dt_s * gain[:, None] * eta1
-        w_next = np.linalg.solve(lhs, w - dt_s * gain * eta2)
-    else:
-        w_next = w - dt_s * gain * (eta1 @ w + eta2)
+    with np.errstate(all="ignore"):
+        if integrator == "implicit-euler":
+            lhs = np.eye(len(w)) + dt_s * gain[:, None] * eta1
+            try:
+                w_next = np.linalg.solve(lhs, w - dt_s * gain * eta2)
+            except np.linalg.LinAlgError:
+                return state
+        else:
+            w_next = w - dt_s * gain * (eta1 @ w + eta2)
+    if not (
+        np.all(np.isfinite(eta1)) and np.all(np.isfinite(eta2)) and np.all(np.isfinite(w_next))
+    ):
+        return state
     return AdaptiveState(eta1, eta2, np.asarray(w_next, dtype=float))

@@ -1,0 +1,109 @@
+"""``pdg`` commands run as subprocesses, the way a user runs them."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REQUIRED_FIELDS = {
+    "case", "ic", "law", "seed", "landed", "crashed", "miss_m", "touchdown_speed_m_s",
+    "vx_f_m_s", "vz_f_m_s", "fuel_kg", "min_glide_slope_margin_m", "max_abs_fx_n",
+    "max_abs_fz_n", "fx_saturated_s", "fz_saturated_s", "wall_s",
+}  # fmt: skip
+
+SMALL = """
+[vehicle]
+wet_mass_kg = 56000.0
+propellant_kg = 16000.0
+isp_s = 360.0
+fx_max_n = 2.0e6
+fz_max_n = 0.5e6
+
+[mission]
+tf_s = 50.0
+zf_m = 0.5
+glide_slope_deg = 60.0
+gravity_m_s2 = 3.7114
+
+[[cases]]
+id = 7
+name = "two points"
+initial_states = [
+  { rx_m = -2000.0, rz_m = 1600.0, vx_m_s = 100.0, vz_m_s = -75.0 },
+  { rx_m = -2000.0, rz_m = 1800.0, vx_m_s = 100.0, vz_m_s = -75.0 },
+]
+"""
+
+
+def pdg(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "pdg.cli", *args], capture_output=True, text=True, timeout=timeout
+    )
+
+
+@pytest.fixture
+def small_scenario(tmp_path: Path) -> Path:
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL)
+    return path
+
+
+@pytest.mark.timeout(90)
+def test_json_to_stdout_is_clean_and_complete(small_scenario: Path) -> None:
+    done = pdg("simulate", "--scenario", str(small_scenario), "--law", "critic", "--json", "-")
+    assert done.returncode == 0, done.stderr
+    records = json.loads(done.stdout)  # stdout holds nothing but the JSON
+    assert len(records) == 2
+    for record in records:
+        assert record.keys() >= REQUIRED_FIELDS
+        assert record["case"] == 7
+        assert record["law"] == "critic"
+        assert record["landed"] is True
+        assert record["miss_m"] < 1.0
+    assert "case 7: two points" in done.stderr  # the table moved to stderr
+
+
+@pytest.mark.timeout(90)
+def test_table_on_stdout_and_plots_written(small_scenario: Path, tmp_path: Path) -> None:
+    plots = tmp_path / "plots"
+    done = pdg(
+        "simulate", "--scenario", str(small_scenario), "--law", "zemzev", "--plots", str(plots),
+        "--quiet",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "landed 2/2" in done.stdout
+    names = sorted(p.name for p in plots.glob("*.png"))
+    assert names == [
+        f"case7_zemzev_{n}.png" for n in sorted(["trajectory", "velocity", "thrust", "mass"])
+    ]
+    assert all(p.stat().st_size > 1000 for p in plots.glob("*.png"))
+
+
+@pytest.mark.timeout(60)
+def test_bad_scenario_names_the_field(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SMALL.replace("isp_s = 360.0", "isp_s = -1.0"))
+    done = pdg("simulate", "--scenario", str(bad))
+    assert done.returncode == 2
+    assert "vehicle.isp_s" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+@pytest.mark.timeout(60)
+def test_bad_law_params_are_reported(small_scenario: Path) -> None:
+    done = pdg("simulate", "--scenario", str(small_scenario), "--law-params", '{"nope": 1}')
+    assert done.returncode == 2
+    assert "nope" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+@pytest.mark.timeout(60)
+def test_help_defines_landed() -> None:
+    done = pdg("simulate", "--help")
+    assert done.returncode == 0
+    assert "'landed' means" in done.stdout
+    assert "-0.5 m" in done.stdout
