@@ -9,10 +9,10 @@ import numpy as np
 
 from service.guidance import GuidanceLaw
 from service.guidance.problem import GuidanceProblem, Observation
-from sim_vehicle.disturbance import draw
-from sim_vehicle.dynamics import TruthState, propagate
-from sim_vehicle.outcome import Outcome, Trajectory, evaluate
+from sim_vehicle.lander import Lander
+from sim_vehicle.outcome import Outcome, Trajectory
 from sim_vehicle.scenario import Disturbance, InitialState, Mission, Scenario, Vehicle
+from sim_vehicle.telemetry import NavSample
 
 
 def guidance_problem(vehicle: Vehicle, mission: Mission) -> GuidanceProblem:
@@ -42,6 +42,11 @@ class EpisodeResult:
     wall_s: float
 
 
+def observation_of(sample: NavSample) -> Observation:
+    """The guidance's view of a reported state."""
+    return Observation(sample.time_s, sample.r_m, sample.v_m_s, sample.mass_kg)
+
+
 def fly(
     law: GuidanceLaw,
     vehicle: Vehicle,
@@ -52,40 +57,16 @@ def fly(
 ) -> EpisodeResult:
     """Fly one descent from ``initial`` to tf (or ground contact) and score it."""
     problem = guidance_problem(vehicle, mission)
-    state = TruthState(
-        0.0,
-        np.array([initial.rx_m, initial.rz_m]),
-        np.array([initial.vx_m_s, initial.vz_m_s]),
-        vehicle.wet_mass_kg,
-    )
-    rows = [state]
-    forces: list[np.ndarray] = []
-    weights: list[np.ndarray] = []
+    lander = Lander(vehicle, mission, disturbance, initial, rng)
     start = time.perf_counter()
-    law_state = None
-    for k in range(mission.steps):
-        obs = Observation(state.t_s, state.r_m.copy(), state.v_m_s.copy(), state.mass_kg)
-        if law_state is None:
-            law_state = law.reset(problem, obs)
+    obs = observation_of(lander.report())
+    law_state = law.reset(problem, obs)
+    while not lander.done:
         law_state, force, info = law.step(law_state, obs, problem)
-        forces.append(np.asarray(force, dtype=float))
-        if info.weights is not None:
-            weights.append(info.weights)
-        state = propagate(state, force, vehicle, mission, draw(disturbance, rng))
-        state = TruthState((k + 1) * mission.dt_s, state.r_m, state.v_m_s, state.mass_kg)
-        rows.append(state)
-        if state.r_m[1] <= 0.0:
-            break
+        lander.step(force, info.weights)
+        obs = observation_of(lander.report())
     wall = time.perf_counter() - start
-    trajectory = Trajectory(
-        t_s=np.array([s.t_s for s in rows]),
-        r_m=np.array([s.r_m for s in rows]),
-        v_m_s=np.array([s.v_m_s for s in rows]),
-        mass_kg=np.array([s.mass_kg for s in rows]),
-        force_n=np.array(forces).reshape(-1, 2),
-        weights=np.array(weights) if weights else None,
-    )
-    return EpisodeResult(trajectory, evaluate(trajectory, vehicle, mission), wall)
+    return EpisodeResult(lander.trajectory(), lander.outcome(), wall)
 
 
 def fly_case(law: GuidanceLaw, scenario: Scenario, case_id: int, seed: int) -> list[EpisodeResult]:

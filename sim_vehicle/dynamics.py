@@ -55,18 +55,22 @@ def propagate(
 ) -> TruthState:
     """Advance one control sample of ``mission.dt_s`` with thrust held (zero-order hold).
 
-    The force is clipped to the box. The engine cuts off for any sub-step that starts with no
-    propellant left, and the mass never drops below the dry mass.
+    ``force_n`` is one [Fx, Fz] for the whole sample, or one row per RK4 sub-step when a new
+    setpoint arrives part-way through the sample (realtime mode). The force is clipped to the
+    box. The engine cuts off for any sub-step that starts with no propellant left, and the mass
+    never drops below the dry mass.
     """
-    force = clip_to_box(np.asarray(force_n, dtype=float), vehicle)
+    forces = clip_to_box(np.asarray(force_n, dtype=float), vehicle)
+    if forces.ndim == 1:
+        forces = np.broadcast_to(forces, (mission.substeps, 2))
     h = mission.dt_s / mission.substeps
     c = vehicle.exhaust_velocity_m_s
     g = mission.gravity_m_s2
     dry = vehicle.dry_mass_kg
     s = state.as_vector()
     t = state.t_s
-    for _ in range(mission.substeps):
-        f = force if s[4] > dry else np.zeros(2)
+    for i in range(mission.substeps):
+        f = forces[i] if s[4] > dry else np.zeros(2)
         k1 = _derivative(s, t, f, c, g, disturbance)
         k2 = _derivative(s + 0.5 * h * k1, t + 0.5 * h, f, c, g, disturbance)
         k3 = _derivative(s + 0.5 * h * k2, t + 0.5 * h, f, c, g, disturbance)

@@ -1,0 +1,55 @@
+"""The guidance's gate on incoming states: reject, count by reason, never raise.
+
+A state is rejected when it is non-finite, outside the flight envelope, a duplicate of the last
+accepted stamp, or older than it (out of order or stale). Rejected states never reach the law.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocol.messages import Announcement, VehicleState
+
+MAX_POSITION_M = 1.0e6
+MAX_SPEED_M_S = 1.0e4
+
+
+@dataclass
+class StateGate:
+    """Per-vehicle admission of states. ``rejections`` counts each reason."""
+
+    announcement: Announcement
+    last_time_s: float | None = None
+    rejections: Counter[str] = field(default_factory=Counter)
+
+    def check(self, state: VehicleState) -> str | None:
+        """Return the rejection reason, or None and remember the stamp if the state is fit."""
+        reason = self._reason(state)
+        if reason is None:
+            self.last_time_s = state.time_s
+        else:
+            self.rejections[reason] += 1
+        return reason
+
+    def _reason(self, s: VehicleState) -> str | None:
+        values = [s.time_s, s.mass_kg, s.propellant_kg, *s.r_m, *s.v_m_s]
+        if not all(math.isfinite(float(v)) for v in values):
+            return "non_finite"
+        a = self.announcement
+        if (
+            np.max(np.abs(s.r_m)) > MAX_POSITION_M
+            or np.max(np.abs(s.v_m_s)) > MAX_SPEED_M_S
+            or not 0.0 < s.mass_kg <= 1.5 * a.wet_mass_kg
+            or not 0.0 <= s.time_s <= a.tf_s + a.dt_s
+        ):
+            return "envelope"
+        if self.last_time_s is not None:
+            if s.time_s == self.last_time_s:
+                return "duplicate"
+            if s.time_s < self.last_time_s:
+                return "out_of_order"
+        return None

@@ -1,0 +1,34 @@
+"""Setpoint-loss failsafe (like PX4's COM_OF_LOSS_T): hold, then an onboard fallback law.
+
+Pure: the mode is a function of the sim time now and the stamp of the freshest setpoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+
+class Mode(Enum):
+    GUIDED = "guided"  # a setpoint answering the current state is applied
+    HOLD = "hold"  # the last setpoint is held while it is younger than the hold time
+    FALLBACK = "fallback"  # the onboard fallback law flies
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    hold_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not self.hold_s >= 0.0:
+            raise ValueError("failsafe.hold_s must be >= 0")
+
+
+def select_mode(now_s: float, last_setpoint_s: float | None, config: FailsafeConfig) -> Mode:
+    """GUIDED when the freshest setpoint answers ``now_s``; HOLD while its age <= hold_s."""
+    if last_setpoint_s is None:
+        return Mode.FALLBACK
+    age = now_s - last_setpoint_s
+    if age <= 1e-9:
+        return Mode.GUIDED
+    return Mode.HOLD if age <= config.hold_s + 1e-9 else Mode.FALLBACK

@@ -1,0 +1,38 @@
+"""Telemetry log in the standard ``.tlog`` layout: each frame prefixed by a big-endian uint64
+of microseconds since the Unix epoch, as MAVProxy and pymavlink's mavlogdump.py read it.
+
+Each record is flushed when written, so a killed run still leaves a readable log.
+"""
+
+from __future__ import annotations
+
+import struct
+import time
+from pathlib import Path
+from types import TracebackType
+from typing import Self
+
+
+class TlogWriter:
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self._file = path.open("wb", buffering=0)
+
+    def write(self, frame: bytes, wall_time_s: float | None = None) -> None:
+        stamp = time.time() if wall_time_s is None else wall_time_s
+        self._file.write(struct.pack(">Q", int(stamp * 1e6)) + frame)
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
