@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocol.announcement import announcement_of, problem_of
 from service.guidance import GuidanceLaw
 from service.guidance.problem import GuidanceProblem, Observation
 from sim_vehicle.lander import Lander
@@ -16,18 +17,8 @@ from sim_vehicle.telemetry import NavSample
 
 
 def guidance_problem(vehicle: Vehicle, mission: Mission) -> GuidanceProblem:
-    """What the vehicle announces to its guidance: limits and mission."""
-    return GuidanceProblem(
-        fx_max_n=vehicle.fx_max_n,
-        fz_max_n=vehicle.fz_max_n,
-        exhaust_velocity_m_s=vehicle.exhaust_velocity_m_s,
-        dry_mass_kg=vehicle.dry_mass_kg,
-        gravity_m_s2=mission.gravity_m_s2,
-        tf_s=mission.tf_s,
-        zf_m=mission.zf_m,
-        glide_slope_rad=mission.glide_slope_rad,
-        target_x_m=mission.target_x_m,
-    )
+    """What the guidance derives from the vehicle's announcement, as over the wire."""
+    return problem_of(announcement_of(vehicle, mission))
 
 
 def ic_rng(seed: int, case_id: int, ic_index: int) -> np.random.Generator:

@@ -69,6 +69,7 @@ class Heartbeat:
 class Command(IntEnum):
     MISSION_START = 300  # MAV_CMD_MISSION_START
     ABORT = 185  # MAV_CMD_DO_FLIGHTTERMINATION
+    REQUEST_ANNOUNCEMENT = 512  # MAV_CMD_REQUEST_MESSAGE, param1 = PDG_VEHICLE's id
 
 
 class CommandResult(IntEnum):

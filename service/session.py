@@ -7,25 +7,11 @@ from typing import Any
 
 import numpy as np
 
+from protocol.announcement import problem_of
 from protocol.messages import Announcement, Setpoint, SetpointKind, VehicleState
 from service.guidance import GuidanceLaw
 from service.guidance.problem import GuidanceProblem, Observation, StepInfo
 from service.input_checks import StateGate
-
-
-def problem_of(a: Announcement) -> GuidanceProblem:
-    """The law's parameters from the vehicle's announcement."""
-    return GuidanceProblem(
-        fx_max_n=a.fx_max_n,
-        fz_max_n=a.fz_max_n,
-        exhaust_velocity_m_s=a.exhaust_velocity_m_s,
-        dry_mass_kg=a.dry_mass_kg,
-        gravity_m_s2=a.gravity_m_s2,
-        tf_s=a.tf_s,
-        zf_m=a.zf_m,
-        glide_slope_rad=a.glide_slope_rad,
-        target_x_m=a.target_x_m,
-    )
 
 
 @dataclass

@@ -58,11 +58,7 @@ def adapt(
     w = state.weights
     with np.errstate(all="ignore"):
         if integrator == "implicit-euler":
-            lhs = np.eye(len(w)) + dt_s * gain[:, None] * eta1
-            try:
-                w_next = np.linalg.solve(lhs, w - dt_s * gain * eta2)
-            except np.linalg.LinAlgError:
-                return state
+            w_next = _implicit_step(w, eta1, eta2, gain, dt_s)
         else:
             w_next = w - dt_s * gain * (eta1 @ w + eta2)
     if not (
@@ -70,3 +66,16 @@ def adapt(
     ):
         return state
     return AdaptiveState(eta1, eta2, np.asarray(w_next, dtype=float))
+
+
+def _implicit_step(w: Array, eta1: Array, eta2: Array, gain: Array, dt_s: float) -> Array:
+    """Solve (I + dt M eta1) w' = w - dt M eta2 for diagonal M > 0.
+
+    With S = M^(1/2) the matrix is S (I + dt S eta1 S) S^-1, and S eta1 S is symmetric positive
+    semi-definite, so the solve goes through its eigen-decomposition: accurate per eigen-direction
+    even when eta1 is rank-deficient and its scale is extreme.
+    """
+    s = np.sqrt(gain)
+    lam, vec = np.linalg.eigh(dt_s * (s[:, None] * eta1 * s[None, :]))
+    rhs = (w - dt_s * gain * eta2) / s
+    return np.asarray(s * (vec @ ((vec.T @ rhs) / (1.0 + np.maximum(lam, 0.0)))), dtype=float)

@@ -21,9 +21,15 @@ def control_from_gradient(
 
 
 def log_one_minus_tanh_sq(phi: Array) -> Array:
-    """ln(1 - tanh^2 phi) = -2 ln cosh phi, evaluated without overflow for large |phi|."""
-    a = np.abs(phi)
-    return -2.0 * (a + np.log1p(np.exp(-2.0 * a)) - np.log(2.0))
+    """ln(1 - tanh^2 phi) = -ln(1 + sinh^2 phi): log1p keeps small |phi| accurate, and the
+    exponential form avoids overflow for large |phi|."""
+    a = np.abs(np.asarray(phi, dtype=float))
+    small = np.minimum(a, 20.0)
+    return np.where(
+        a < 20.0,
+        -np.log1p(np.sinh(small) ** 2),
+        -2.0 * (a + np.log1p(np.exp(-2.0 * a)) - np.log(2.0)),
+    )
 
 
 def minimised_input_term(phi: Array, problem: GuidanceProblem, r_weights: Array) -> float:

@@ -1,0 +1,176 @@
+"""The guidance service: one process, one link, any number of vehicles.
+
+Vehicles are discovered from their traffic. Each gets a :class:`~service.session.Session` when
+its announcement arrives; the service then starts its mission with COMMAND_LONG
+(MISSION_START) and answers every accepted state with a setpoint that echoes its stamp.
+Nothing that arrives can raise out of the loop: bad frames and bad states are counted by
+reason and reported with STATUSTEXT.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from protocol.errors import TransportTimeout
+from protocol.link import MavlinkLink, Received
+from protocol.messages import (
+    Announcement,
+    Command,
+    CommandAck,
+    CommandRequest,
+    CommandResult,
+    GuidanceDiagnostics,
+    Heartbeat,
+    StatusText,
+    VehicleState,
+)
+from service.config import ServiceConfig
+from service.guidance import make_law
+from service.session import Session
+
+log = logging.getLogger(__name__)
+
+MAV_SEVERITY_WARNING = 4
+STATUS_INTERVAL_S = 1.0
+
+
+@dataclass
+class Peer:
+    """What the service knows of one vehicle, before and after it has a session."""
+
+    name: str
+    system_id: int
+    session: Session | None = None
+    started: bool = False
+    last_status_s: float = -1e9
+    last_request_s: float = -1e9
+    rejections: Counter[str] = field(default_factory=Counter)
+
+
+class GuidanceServer:
+    def __init__(
+        self,
+        config: ServiceConfig,
+        link: MavlinkLink,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.config, self.link, self._clock = config, link, clock
+        self.peers: dict[str, Peer] = {}
+        self.errors: Counter[str] = Counter()
+        self._last_heartbeat = -1e9
+
+    # -- the loop --------------------------------------------------------------------------
+    def serve(self, stop: threading.Event, poll_s: float = 0.05) -> None:
+        """Run until ``stop`` is set. Returns within about ``poll_s`` of it."""
+        log.info("guidance service up (default law %s)", self.config.default_law)
+        while not stop.is_set():
+            self._heartbeat()
+            try:
+                rx = self.link.recv(poll_s)
+            except TransportTimeout:
+                continue
+            except Exception:
+                self.errors["transport"] += 1
+                log.exception("transport error")
+                continue
+            try:
+                self.handle(rx)
+            except Exception:  # never let one message take the service down
+                self.errors["handler"] += 1
+                log.exception("error handling %s from %s", type(rx.message).__name__, rx.peer)
+        log.info("guidance service stopping: %s", self.stats())
+
+    def _heartbeat(self) -> None:
+        now = self._clock()
+        if now - self._last_heartbeat < self.config.heartbeat_s:
+            return
+        self._last_heartbeat = now
+        for peer in self.peers.values():
+            self.link.send(Heartbeat(is_guidance=True, active=peer.started), peer.name)
+
+    # -- dispatch --------------------------------------------------------------------------
+    def _peer(self, rx: Received) -> Peer:
+        peer = self.peers.get(rx.peer)
+        if peer is None:
+            peer = self.peers[rx.peer] = Peer(rx.peer, rx.system_id)
+            log.info("discovered vehicle %s (system %d)", rx.peer, rx.system_id)
+        return peer
+
+    def handle(self, rx: Received) -> None:
+        peer = self._peer(rx)
+        msg = rx.message
+        if isinstance(msg, VehicleState):
+            self._on_state(peer, msg)
+        elif isinstance(msg, Announcement):
+            self._on_announcement(peer, msg)
+        elif isinstance(msg, CommandAck):
+            if msg.command is Command.MISSION_START and msg.result is CommandResult.ACCEPTED:
+                peer.started = True
+        elif isinstance(msg, CommandRequest):
+            result = CommandResult.UNSUPPORTED
+            if msg.command is Command.ABORT and peer.session is not None:
+                peer.session, peer.started, result = None, False, CommandResult.ACCEPTED
+            self.link.send(CommandAck(msg.command, result), peer.name, rx.system_id)
+
+    def _on_announcement(self, peer: Peer, msg: Announcement) -> None:
+        if peer.session is None or peer.session.announcement != msg:
+            law_name, params = self.config.law_for(peer.name)
+            peer.session = Session(peer.name, law_name, make_law(law_name, **params), msg)
+            log.info("vehicle %s: session opened with law %s", peer.name, law_name)
+        if not peer.started:
+            self.link.send(
+                CommandRequest(Command.MISSION_START, peer.system_id), peer.name, peer.system_id
+            )
+
+    def _on_state(self, peer: Peer, msg: VehicleState) -> None:
+        session = peer.session
+        if session is None:
+            self._reject(peer, "no_announcement")
+            now = self._clock()
+            if now - peer.last_request_s >= 0.5:  # a restarted service asks, at a bounded rate
+                peer.last_request_s = now
+                self.link.send(
+                    CommandRequest(Command.REQUEST_ANNOUNCEMENT, peer.system_id),
+                    peer.name,
+                    peer.system_id,
+                )
+            return
+        peer.started = True
+        setpoint, reason = session.on_state(msg)
+        if setpoint is None:
+            self._reject(peer, reason or "rejected")
+            return
+        self.link.send(setpoint, peer.name, peer.system_id)
+        info = session.last_info
+        if info is not None and info.residual is not None:
+            self.link.send(
+                GuidanceDiagnostics(msg.time_s, info.residual, sum(peer.rejections.values())),
+                peer.name,
+                peer.system_id,
+            )
+
+    def _reject(self, peer: Peer, reason: str) -> None:
+        peer.rejections[reason] += 1
+        now = self._clock()
+        if now - peer.last_status_s >= STATUS_INTERVAL_S:
+            peer.last_status_s = now
+            self.link.send(
+                StatusText(MAV_SEVERITY_WARNING, f"guidance rejected state: {reason}"),
+                peer.name,
+                peer.system_id,
+            )
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            "vehicles": len(self.peers),
+            "setpoints": sum(p.session.setpoints_sent for p in self.peers.values() if p.session),
+            "rejections": {p.name: dict(p.rejections) for p in self.peers.values()},
+            "decode_rejections": dict(self.link.rejections),
+            "errors": dict(self.errors),
+        }
