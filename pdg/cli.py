@@ -40,10 +40,64 @@ def _law_params(value: str) -> dict[str, object]:
     return params
 
 
+def _positive_int(value: str) -> int:  # used by ``reference``
+    try:
+        number = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError("must be an integer") from None
+    if number < 2:
+        raise argparse.ArgumentTypeError("must be >= 2")
+    return number
+
+
 def _add_simulation_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--case", type=_cases, default=None, help="1, 2, 3 or all (default all)")
     p.add_argument("--scenario", type=Path, help="scenario TOML (default: the paper's)")
     p.add_argument("--seed", type=int, default=0, help="disturbance seed (default 0)")
+
+
+def _host_port(value: str) -> tuple[str, int]:
+    host, _, port = value.rpartition(":")
+    try:
+        return host or "127.0.0.1", int(port)
+    except ValueError:
+        raise argparse.ArgumentTypeError("use HOST:PORT") from None
+
+
+def _add_link_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("link (default: zenoh peer mode on loopback, no router)")
+    g.add_argument("--transport", choices=("zenoh", "udp"), default="zenoh")
+    g.add_argument("--zenoh-config", type=Path, help="a zenoh JSON5 configuration file")
+    g.add_argument("--zenoh-mode", choices=("peer", "client", "router"), default="peer")
+    g.add_argument("--listen", action="append", default=[], help="zenoh endpoint, repeatable")
+    g.add_argument("--connect", action="append", default=[], help="zenoh endpoint, repeatable")
+    g.add_argument("--port", type=int, default=7448, help="embedded loopback port (7448)")
+    g.add_argument("--udp-service", type=_host_port, default=("127.0.0.1", 14600))
+    g.add_argument("--key-file", type=Path, help="MAVLink signing key (hex); or PDG_MAVLINK_KEY")
+
+
+def _link_options(args: argparse.Namespace) -> object:
+    from pdg.links import LinkOptions
+
+    return LinkOptions(
+        transport=args.transport,
+        zenoh_config=args.zenoh_config,
+        zenoh_mode=args.zenoh_mode,
+        listen=tuple(args.listen),
+        connect=tuple(args.connect),
+        port=args.port,
+        udp_service=args.udp_service,
+        key_file=args.key_file,
+    )
+
+
+def _add_vehicle_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--case", type=int, default=1, help="case id (default 1)")
+    p.add_argument("--scenario", type=Path, help="scenario TOML (default: the paper's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--speed", type=float, default=1.0, help="realtime speed factor")
+    p.add_argument("--out", type=Path, help="output folder")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -66,9 +120,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plots", type=Path, help="write the figure set as PNG into DIR")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
+    p = sub.add_parser("service", help="the guidance service (long-lived)")
+    p.add_argument("--config", type=Path, help="service TOML: which law flies which vehicle")
+    p.add_argument("--stats", type=Path, help="write counters as JSON here on exit")
+    _add_link_args(p)
+
+    p = sub.add_parser("vehicle", help="SITL landers, one per IC, as threads of one process")
+    _add_vehicle_args(p)
+    p.add_argument("--ic", default="all", help="IC index, comma list, or all")
+    p.add_argument("--name", default="lander", help="vehicle name prefix")
+    p.add_argument("--lockstep-timeout", type=float, default=1.0, help="seconds per setpoint")
+    p.add_argument("--hold", type=float, default=0.5, help="failsafe hold time [s]")
+    p.add_argument("--start-timeout", type=float, default=30.0, help="wait for the service [s]")
+    _add_link_args(p)
+
+    p = sub.add_parser("demo", help="service + one vehicle per IC over zenoh, no set-up needed")
+    _add_vehicle_args(p)
+    p.add_argument("--law", default="critic", choices=sorted(LAWS))
+    p.add_argument("--transport", choices=("zenoh", "udp"), default="zenoh")
+    p.add_argument("--no-plots", action="store_true")
+
     p = sub.add_parser("reproduce", help="write docs/reproduction.md: paper claims vs measured")
     p.add_argument("--out", type=Path, default=Path("docs"), help="docs folder (default docs)")
     p.add_argument("--seed", type=int, default=0)
+
+    # --- reference: fuel-optimal SOCP per IC (needs the convex extra) ---
+    p = sub.add_parser(
+        "reference",
+        help="fuel-optimal reference per IC (convex SOCP, disturbance off)",
+        description="Solve the fuel-optimal descent for each IC by lossless convexification "
+        "(cvxpy + Clarabel) and re-fly its thrust open loop with the disturbance off.",
+    )
+    p.add_argument("--case", type=_cases, default=None, help="1, 2, 3 or all (default all)")
+    p.add_argument("--scenario", type=Path, help="scenario TOML (default: the paper's)")
+    p.add_argument("--json", dest="json_path", help="write records to FILE, or - for stdout")
+    p.add_argument("--nodes", type=_positive_int, help="SOCP intervals (default tf / dt)")
+    p.add_argument("--iterations", type=_positive_int, default=3, help="box linearisations")
+    p.add_argument("--lower-bound", action="store_true", help="also solve the certified bound")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    # --- end reference ---
 
     p = sub.add_parser("bench", help="benchmarks: guidance microseconds per step per law")
     p.add_argument("--steps", type=int, default=2000, help="guidance steps per law")
@@ -78,6 +168,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # zenoh delivers each sample on its own thread, which must take the GIL: the default 5 ms
+    # switch interval would add up to 5 ms of latency per frame under load.
+    sys.setswitchinterval(2e-4)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO)
     try:
         if args.command == "simulate":
@@ -96,11 +189,73 @@ def main(argv: list[str] | None = None) -> int:
                     quiet=args.quiet,
                 )
             )
+        if args.command == "service":
+            from pdg.service_cmd import ServiceRunConfig
+            from pdg.service_cmd import run as run_service
+
+            return run_service(
+                ServiceRunConfig(args.config, _link_options(args), args.stats)  # type: ignore[arg-type]
+            )
+        if args.command == "vehicle":
+            from pdg.vehicle_cmd import VehicleRunConfig
+            from pdg.vehicle_cmd import run as run_vehicle
+
+            ics = None if args.ic == "all" else tuple(int(i) for i in args.ic.split(","))
+            return run_vehicle(
+                VehicleRunConfig(
+                    scenario_path=args.scenario,
+                    case_id=args.case,
+                    ics=ics,
+                    seed=args.seed,
+                    mode=args.mode,
+                    speed=args.speed,
+                    lockstep_timeout_s=args.lockstep_timeout,
+                    start_timeout_s=args.start_timeout,
+                    hold_s=args.hold,
+                    name_prefix=args.name,
+                    out_dir=args.out or Path("out/vehicle"),
+                    link=_link_options(args),  # type: ignore[arg-type]
+                )
+            )
+        if args.command == "demo":
+            from pdg.demo import DemoConfig
+            from pdg.demo import run as run_demo
+
+            return run_demo(
+                DemoConfig(
+                    case_id=args.case,
+                    law=args.law,
+                    seed=args.seed,
+                    mode=args.mode,
+                    speed=args.speed,
+                    transport=args.transport,
+                    scenario_path=args.scenario,
+                    out_dir=args.out or Path("out/demo"),
+                    plots=not args.no_plots,
+                )
+            )
         if args.command == "reproduce":
             from pdg.reproduce import ReproduceConfig
             from pdg.reproduce import run as run_reproduce
 
             return run_reproduce(ReproduceConfig(out_dir=args.out, seed=args.seed))
+        # --- reference ---
+        if args.command == "reference":
+            from pdg.reference import ReferenceConfig
+            from pdg.reference import run as run_reference
+
+            return run_reference(
+                ReferenceConfig(
+                    cases=args.case,
+                    scenario_path=args.scenario,
+                    json_path=args.json_path,
+                    nodes=args.nodes,
+                    iterations=args.iterations,
+                    lower_bound=args.lower_bound,
+                    quiet=args.quiet,
+                )
+            )
+        # --- end reference ---
         if args.command == "bench":
             from pdg.bench import BenchConfig
             from pdg.bench import run as run_bench

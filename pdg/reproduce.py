@@ -109,7 +109,9 @@ def run(config: ReproduceConfig) -> int:
         runs = run_cases(SimulateConfig(law=law, seed=config.seed), scenario, sys.stderr)
         lines += _law_rows(law, runs, limits)
         for cr in runs:
-            write_case_figures(cr, scenario, fig_dir)
+            write_case_figures(
+                cr.case_id, cr.name, law, [r.trajectory for r in cr.results], scenario, fig_dir
+            )
     lines += [
         "",
         "## `critic` over more seeds",

@@ -90,5 +90,12 @@ def run(config: SimulateConfig) -> int:
         from pdg.plots import write_case_figures
 
         for cr in runs:
-            write_case_figures(cr, scenario, config.plots_dir)
+            write_case_figures(
+                cr.case_id,
+                cr.name,
+                cr.records[0]["law"],
+                [r.trajectory for r in cr.results],
+                scenario,
+                config.plots_dir,
+            )
     return 0

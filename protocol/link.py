@@ -12,7 +12,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from protocol.codec import Assembler, Codec
+from protocol.codec import Assembler, Codec, Incoming
 from protocol.errors import DecodeError, TransportTimeout
 from protocol.messages import Message
 from protocol.transport import Transport
@@ -23,7 +23,7 @@ class Received:
     peer: str
     system_id: int
     component_id: int
-    message: Message
+    message: Incoming
 
 
 class MavlinkLink:

@@ -2,7 +2,8 @@
 
 Vehicles are discovered from their traffic. Each gets a :class:`~service.session.Session` when
 its announcement arrives; the service then starts its mission with COMMAND_LONG
-(MISSION_START) and answers every accepted state with a setpoint that echoes its stamp.
+(MISSION_START) and answers every accepted state with a setpoint that echoes its stamp (and, at 1 Hz, the
+law's diagnostics as PDG_GUIDANCE_DIAG).
 Nothing that arrives can raise out of the loop: bad frames and bad states are counted by
 reason and reported with STATUSTEXT.
 """
@@ -50,6 +51,7 @@ class Peer:
     started: bool = False
     last_status_s: float = -1e9
     last_request_s: float = -1e9
+    last_diag_s: float = -1e9
     rejections: Counter[str] = field(default_factory=Counter)
 
 
@@ -148,7 +150,9 @@ class GuidanceServer:
             return
         self.link.send(setpoint, peer.name, peer.system_id)
         info = session.last_info
-        if info is not None and info.residual is not None:
+        now = self._clock()
+        if info is not None and info.residual is not None and now - peer.last_diag_s >= 1.0:
+            peer.last_diag_s = now
             self.link.send(
                 GuidanceDiagnostics(msg.time_s, info.residual, sum(peer.rejections.values())),
                 peer.name,

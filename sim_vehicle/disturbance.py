@@ -6,6 +6,7 @@ the sinusoid is evaluated at the continuous sub-step time.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,8 +23,13 @@ class DisturbanceSample:
     noise_m_s2: NDArray[np.float64]
 
     def at(self, t_s: float) -> NDArray[np.float64]:
+        return np.array(self.at_scalar(t_s))
+
+    def at_scalar(self, t_s: float) -> tuple[float, float]:
+        """(dx, dz) at ``t_s`` as plain floats, for the scalar integrator."""
         m = self.model
-        return m.amplitude_m_s2 * np.sin(m.frequency_rad_s * t_s) + self.noise_m_s2
+        wave = m.amplitude_m_s2 * math.sin(m.frequency_rad_s * t_s)
+        return wave + float(self.noise_m_s2[0]), wave + float(self.noise_m_s2[1])
 
 
 def draw(model: Disturbance, rng: np.random.Generator) -> DisturbanceSample:

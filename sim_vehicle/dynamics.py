@@ -7,6 +7,7 @@ Thrust is held over each control sample and integrated with fixed-step RK4.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,12 +39,21 @@ def clip_to_box(force_n: Array, vehicle: Vehicle) -> Array:
 
 
 def _derivative(
-    s: Array, t_s: float, force_n: Array, c_m_s: float, g_m_s2: float, d: DisturbanceSample
-) -> Array:
-    """Right-hand side of eq. (1): r' = v, v' = F/m + g + d, m' = -||F||/c."""
+    s: tuple[float, ...],
+    t_s: float,
+    fx: float,
+    fz: float,
+    c_m_s: float,
+    g_m_s2: float,
+    d: DisturbanceSample,
+) -> tuple[float, float, float, float, float]:
+    """Right-hand side of eq. (1): r' = v, v' = F/m + g + d, m' = -||F||/c.
+
+    Scalar arithmetic: for a 5-element state it is several times faster than numpy.
+    """
+    dx, dz = d.at_scalar(t_s)
     m = s[4]
-    accel = force_n / m + np.array([0.0, -g_m_s2]) + d.at(t_s)
-    return np.array([s[2], s[3], accel[0], accel[1], -np.hypot(force_n[0], force_n[1]) / c_m_s])
+    return (s[2], s[3], fx / m + dx, fz / m - g_m_s2 + dz, -math.hypot(fx, fz) / c_m_s)
 
 
 def propagate(
@@ -63,19 +73,30 @@ def propagate(
     forces = clip_to_box(np.asarray(force_n, dtype=float), vehicle)
     if forces.ndim == 1:
         forces = np.broadcast_to(forces, (mission.substeps, 2))
+    rows = forces.tolist()
     h = mission.dt_s / mission.substeps
     c = vehicle.exhaust_velocity_m_s
     g = mission.gravity_m_s2
     dry = vehicle.dry_mass_kg
-    s = state.as_vector()
+    s: tuple[float, ...] = (*state.r_m.tolist(), *state.v_m_s.tolist(), float(state.mass_kg))
     t = state.t_s
     for i in range(mission.substeps):
-        f = forces[i] if s[4] > dry else np.zeros(2)
-        k1 = _derivative(s, t, f, c, g, disturbance)
-        k2 = _derivative(s + 0.5 * h * k1, t + 0.5 * h, f, c, g, disturbance)
-        k3 = _derivative(s + 0.5 * h * k2, t + 0.5 * h, f, c, g, disturbance)
-        k4 = _derivative(s + h * k3, t + h, f, c, g, disturbance)
-        s = s + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        s[4] = max(s[4], dry)
+        fx, fz = rows[i] if s[4] > dry else (0.0, 0.0)
+        k1 = _derivative(s, t, fx, fz, c, g, disturbance)
+        k2 = _derivative(_axpy(s, 0.5 * h, k1), t + 0.5 * h, fx, fz, c, g, disturbance)
+        k3 = _derivative(_axpy(s, 0.5 * h, k2), t + 0.5 * h, fx, fz, c, g, disturbance)
+        k4 = _derivative(_axpy(s, h, k3), t + h, fx, fz, c, g, disturbance)
+        w = h / 6.0
+        s = tuple(
+            si + w * (a + 2.0 * b + 2.0 * cc + e)
+            for si, a, b, cc, e in zip(s, k1, k2, k3, k4, strict=True)
+        )
+        s = (*s[:4], max(s[4], dry))
         t += h
-    return TruthState(t_s=state.t_s + mission.dt_s, r_m=s[0:2], v_m_s=s[2:4], mass_kg=float(s[4]))
+    r = np.array(s[0:2])
+    v = np.array(s[2:4])
+    return TruthState(t_s=state.t_s + mission.dt_s, r_m=r, v_m_s=v, mass_kg=s[4])
+
+
+def _axpy(s: tuple[float, ...], a: float, k: tuple[float, ...]) -> tuple[float, ...]:
+    return (s[0] + a * k[0], s[1] + a * k[1], s[2] + a * k[2], s[3] + a * k[3], s[4] + a * k[4])

@@ -24,11 +24,14 @@ class FailsafeConfig:
             raise ValueError("failsafe.hold_s must be >= 0")
 
 
-def select_mode(now_s: float, last_setpoint_s: float | None, config: FailsafeConfig) -> Mode:
-    """GUIDED when the freshest setpoint answers ``now_s``; HOLD while its age <= hold_s."""
+def select_mode(
+    now_s: float, last_setpoint_s: float | None, config: FailsafeConfig, dt_s: float
+) -> Mode:
+    """GUIDED while the freshest setpoint answers this state or the one before (its age is at
+    most one control sample, the normal zero-order hold); HOLD while its age <= hold_s."""
     if last_setpoint_s is None:
         return Mode.FALLBACK
     age = now_s - last_setpoint_s
-    if age <= 1e-9:
+    if age <= dt_s + 1e-9:
         return Mode.GUIDED
     return Mode.HOLD if age <= config.hold_s + 1e-9 else Mode.FALLBACK

@@ -51,9 +51,13 @@ class Lander:
         return report(self.state, self.vehicle.dry_mass_kg)
 
     def step(self, force_n: np.ndarray, weights: np.ndarray | None = None) -> None:
-        """Apply ``force_n`` (as received over the wire) for one control sample."""
+        """Apply ``force_n`` (as received over the wire) for one control sample.
+
+        ``force_n`` may hold one row per sub-step (a setpoint arriving mid-sample); the flown
+        history then records the sample's mean force.
+        """
         force = received_command(force_n)
-        self._forces.append(force)
+        self._forces.append(force if force.ndim == 1 else force.mean(axis=0))
         if weights is not None:
             self._weights.append(np.asarray(weights, dtype=float))
         nxt = propagate(

@@ -18,7 +18,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
@@ -68,6 +68,12 @@ class VehicleConfig:
             raise ValueError("speed must be a positive number")
 
 
+class GroundHook(Protocol):
+    """A ground-tool endpoint (see :mod:`sim_vehicle.ground`), fed once per control sample."""
+
+    def on_sample(self, state: VehicleState, mode: str) -> None: ...
+
+
 @dataclass
 class Counters:
     events: Counter[str] = field(default_factory=Counter)
@@ -85,8 +91,12 @@ class VehicleRuntime:
         link: MavlinkLink,
         rng: np.random.Generator,
         clock: Callable[[], float] = time.monotonic,
+        after_sample: Callable[[], None] | None = None,
+        ground: GroundHook | None = None,
     ) -> None:
+        self._ground = ground
         self.config, self.scenario, self.link = config, scenario, link
+        self._after_sample = after_sample
         self.lander = Lander(scenario.vehicle, scenario.mission, scenario.disturbance, initial, rng)
         self.announcement = announcement_of(scenario.vehicle, scenario.mission)
         self._fallback = ZemZev()
@@ -96,6 +106,9 @@ class VehicleRuntime:
         self.guidance_peer: str | None = None
         self._latest: Setpoint | None = None
         self._mode = Mode.FALLBACK
+        self._started = False
+        self._started_descent = False
+        self._aborted = False
         self.events: list[dict[str, Any]] = []
 
     # -- messages --------------------------------------------------------------------------
@@ -148,7 +161,6 @@ class VehicleRuntime:
             self.counters.events["setpoint_stale_or_duplicate"] += 1
             return
         self._latest = sp
-        self._latest_arrival_s = self._clock()
 
     # -- control ---------------------------------------------------------------------------
     def _force_of(self, sp: Setpoint, sample: NavSample) -> np.ndarray:
@@ -165,7 +177,7 @@ class VehicleRuntime:
 
     def _command(self, sample: NavSample) -> np.ndarray:
         latest = None if self._latest is None else self._latest.time_s
-        mode = select_mode(sample.time_s, latest, self.config.failsafe)
+        mode = select_mode(sample.time_s, latest, self.config.failsafe, self.scenario.mission.dt_s)
         if mode is not self._mode and self._started_descent:
             if mode is Mode.HOLD:
                 self._event("setpoints stale: holding the last setpoint", MAV_SEVERITY_WARNING)
@@ -181,20 +193,26 @@ class VehicleRuntime:
 
     def _publish_state(self) -> NavSample:
         sample = self.lander.report()
-        self.link.send(
-            VehicleState(
-                sample.time_s, sample.r_m, sample.v_m_s, sample.mass_kg, sample.propellant_kg
-            ),
-            self.guidance_peer,
+        state = VehicleState(
+            sample.time_s, sample.r_m, sample.v_m_s, sample.mass_kg, sample.propellant_kg
         )
+        self.link.send(state, self.guidance_peer)
+        if self._ground is not None:
+            self._ground.on_sample(state, self._mode.value)
         return sample
 
+    def _answers(self, sample: NavSample) -> Callable[[], bool]:
+        """True once the setpoint answering ``sample`` has arrived."""
+        return lambda: self._latest is not None and self._latest.time_s >= sample.time_s
+
     def _drain(self, until: float, answered: Callable[[], bool]) -> None:
-        """Handle incoming messages until ``until`` (monotonic) or ``answered()`` holds."""
+        """Handle incoming messages until ``until`` (monotonic) or ``answered()`` holds.
+
+        Whatever is already queued is always handled, even when the deadline has passed, so a
+        vehicle running behind the wall clock still sees its setpoints.
+        """
         while not answered():
-            remaining = until - self._clock()
-            if remaining <= 0:
-                return
+            remaining = max(until - self._clock(), 0.0)
             try:
                 self._handle(self.link.recv(remaining))
             except TransportTimeout:
@@ -225,39 +243,39 @@ class VehicleRuntime:
                 last_beat = self._clock()
             sample = self._publish_state()
             if cfg.mode == "lockstep":
-                stamp = sample.time_s
-                self._drain(
-                    self._clock() + cfg.lockstep_timeout_s,
-                    lambda stamp=stamp: self._latest is not None and self._latest.time_s >= stamp,
-                )
+                self._drain(self._clock() + cfg.lockstep_timeout_s, self._answers(sample))
                 self.lander.step(self._command(sample))
             else:
                 self.lander.step(self._realtime_forces(sample, wall0))
+            if self._after_sample is not None:
+                self._after_sample()
         if self._aborted:
             self._event("mission aborted by command", MAV_SEVERITY_WARNING)
 
     def _realtime_forces(self, sample: NavSample, wall0: float) -> np.ndarray:
-        """Forces per sub-step over one sample, switching when a setpoint arrives."""
-        mission = self.scenario.mission
-        n = mission.substeps
-        step_wall = mission.dt_s / self.config.speed
+        """Forces per sub-step over one sample: each setpoint applies from the sub-step in
+        which it arrived (zero-order hold), the one before it until then."""
+        n = self.scenario.mission.substeps
+        step_wall = self.scenario.mission.dt_s / self.config.speed
         start = wall0 + self.lander.step_index * step_wall
-        rows = np.zeros((n, 2))
-        current = self._command(sample)
-        for i in range(n):
+        end = start + step_wall
+        rows = np.empty((n, 2))
+        rows[:] = self._command(sample)
+        while True:
+            remaining = max(end - self._clock(), 0.0)
+            try:
+                rx = self.link.recv(remaining)
+            except TransportTimeout:
+                return rows
             before = self._latest
-            self._drain(start + (i + 1) * step_wall / n, lambda: False)
+            self._handle(rx)
             if self._latest is not before:
-                current = self._command(sample)
-            rows[i] = current
-        return rows
+                first = math.ceil((self._clock() - start) / (step_wall / n))
+                if first < n:
+                    rows[max(first, 0) :] = self._command(sample)
 
     def run(self, stop: threading.Event | None = None) -> dict[str, Any]:
         stop = stop or threading.Event()
-        self._started = False
-        self._started_descent = False
-        self._aborted = False
-        self._latest_arrival_s = math.nan
         error: str | None = None
         try:
             self._wait_for_start(stop)

@@ -103,6 +103,7 @@ class CriticState:
     adaptive: AdaptiveState
     previous: Observation | None
     last_force_n: Array
+    previous_regressor: tuple[Array, Array] | None = None  # (dpsi/dx, dpsi/dt) at ``previous``
 
 
 @dataclass(frozen=True)
@@ -138,11 +139,10 @@ class Critic:
         """Bellman residual over the last sample, evaluated where its command was applied."""
         d_hat = estimate_disturbance(state.previous, observation, state.last_force_n, problem)
         previous = state.previous
-        if previous is None:
+        if previous is None or state.previous_regressor is None:
             return state.adaptive, None, d_hat
         R = np.array(self.r_weights)
-        t_go = time_to_go_s(problem, previous.t_s, self.t_go_floor_s)
-        _, jac, dpsi_dt = critic_regressor(previous, problem, t_go, R, self.y_c)
+        jac, dpsi_dt = state.previous_regressor
         m = previous.mass_kg
         w = problem.gravity_vector_m_s2 + (d_hat if self.w_source == "estimated" else 0.0)
         x_dot = np.concatenate([previous.v_m_s, state.last_force_n / m + w])
@@ -174,9 +174,9 @@ class Critic:
         adaptive, residual, d_hat = self._learn(state, observation, problem)
         R = np.array(self.r_weights)
         t_go = time_to_go_s(problem, observation.t_s, self.t_go_floor_s)
-        _, jac, _ = critic_regressor(observation, problem, t_go, R, self.y_c)
+        _, jac, dpsi_dt = critic_regressor(observation, problem, t_go, R, self.y_c)
         m = observation.mass_kg
         dv_dv = m**2 * (jac[:, 2:].T @ adaptive.weights)
         force, _ = control_from_gradient(dv_dv, m, problem, R)  # eq. (23)
         info = StepInfo(adaptive.weights.copy(), residual, d_hat)
-        return CriticState(adaptive, observation, force), force, info
+        return CriticState(adaptive, observation, force, (jac, dpsi_dt)), force, info

@@ -1,0 +1,124 @@
+"""``pdg demo``: the guidance service and one SITL vehicle per IC of a case, over the protocol.
+
+With no set-up: zenoh in peer mode on loopback (the service listens, the vehicles connect),
+multicast scouting off, no router, no Docker. The service runs as its own process; the
+vehicles fly as threads of this one. Prints the ``pdg simulate`` table and writes tlogs, JSON
+and plots into the output folder. Exits 0 only if every vehicle landed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from pdg.links import LinkOptions
+from pdg.records import format_case_table
+from pdg.vehicle_cmd import VehicleRunConfig, fly_all, vehicle_name
+from sim_vehicle.outcome import Trajectory
+from sim_vehicle.scenario import load_scenario
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    case_id: int = 1
+    law: str = "critic"
+    seed: int = 0
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    speed: float = 1.0
+    transport: Literal["zenoh", "udp"] = "zenoh"
+    scenario_path: Path | None = None
+    out_dir: Path = Path("out/demo")
+    plots: bool = True
+    vehicle: VehicleRunConfig = field(default_factory=VehicleRunConfig)
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def service_command(config: DemoConfig, port: int, service_toml: Path) -> list[str]:
+    cmd = [sys.executable, "-m", "pdg.cli", "service", "--config", str(service_toml)]
+    if config.transport == "udp":
+        return [*cmd, "--transport", "udp", "--udp-service", f"127.0.0.1:{port}"]
+    return [*cmd, "--port", str(port)]
+
+
+def run(config: DemoConfig) -> int:
+    out = config.out_dir
+    out.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    service_toml = out / "service.toml"
+    service_toml.write_text(f'[service]\ndefault_law = "{config.law}"\n')
+    link = LinkOptions(
+        transport=config.transport,
+        port=port,
+        udp_service=("127.0.0.1", port),
+    )
+    vehicles = replace(
+        config.vehicle,
+        scenario_path=config.scenario_path,
+        case_id=config.case_id,
+        seed=config.seed,
+        mode=config.mode,
+        speed=config.speed,
+        law_label=config.law,
+        out_dir=out,
+        link=link,
+    )
+    log_path = out / "service.log"
+    with log_path.open("w") as service_log:
+        service = subprocess.Popen(
+            [*service_command(config, port, service_toml), "--stats", str(out / "service.json")],
+            stdout=service_log,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        try:
+            summaries = fly_all(vehicles, threading.Event())
+        finally:
+            service.send_signal(signal.SIGTERM)
+            try:
+                service.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                service.kill()
+                service.wait()
+    scenario = load_scenario(config.scenario_path)
+    case = scenario.case(config.case_id)
+    records = [s for s in summaries if "landed" in s]
+    errors = [s for s in summaries if s.get("error")]
+    if records:
+        print(format_case_table(config.case_id, case.name, records))
+    for s in errors:
+        print(f"vehicle {s.get('vehicle', s.get('ic'))}: {s['error']}", file=sys.stderr)
+    (out / "records.json").write_text(json.dumps(summaries, indent=1) + "\n")
+    if config.plots and records:
+        from pdg.plots import write_case_figures
+
+        trajectories = []
+        for s in records:
+            with np.load(
+                out / f"{vehicle_name(vehicles.name_prefix, config.case_id, s['ic'])}.npz"
+            ) as z:
+                trajectories.append(
+                    Trajectory(z["t_s"], z["r_m"], z["v_m_s"], z["mass_kg"], z["force_n"])
+                )
+        with contextlib.suppress(SystemExit):
+            write_case_figures(
+                config.case_id, case.name, config.law, trajectories, scenario, out / "plots"
+            )
+    print(f"outputs in {out} (service log: {log_path})", file=sys.stderr)
+    landed = len(records) == len(summaries) and all(s["landed"] for s in records)
+    return 0 if landed else 1

@@ -1,0 +1,734 @@
+"""The codec between domain messages and MAVLink 2 frames: the one place frames and units change.
+
+Frames. Inside: the paper's 2-D frame, x downrange, z up. On the wire: NED with
+north = x, east = 0, down = -z, for positions, velocities and forces alike
+(``afx = Fx``, ``afy = 0``, ``afz = -Fz``). A frame with a non-zero east component is rejected
+(``"out_of_plane"``): it cannot be represented inside.
+
+Resolution. LOCAL_POSITION_NED, PDG_MASS and SET_POSITION_TARGET_LOCAL_NED carry float32 values
+and a millisecond stamp; PDG_VEHICLE and PDG_MISSION carry doubles. ``decode(encode(m))``
+equals :func:`wire_state` / :func:`wire_setpoint` of ``m`` exactly, so an in-process loop that
+applies those helpers reproduces a lockstep SITL run bit for bit.
+
+Decoding is per frame: every zenoh sample or UDP datagram holds exactly one frame, and anything
+else (short, long, two frames, garbage) is rejected with a :class:`DecodeError` whose ``reason``
+is a stable label. No exception other than :class:`DecodeError` leaves :meth:`Codec.decode`.
+
+Ground tools. Messages the runtimes do not model decode to :class:`Other`, and
+:meth:`Codec.encode_raw`, :meth:`Codec.encode_param_value`, :meth:`Codec.encode_sys_status` and
+:meth:`Codec.encode_position` produce what a ground tool expects to see.
+
+A :class:`Codec` is not thread-safe: use one per thread, or lock around it.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections import OrderedDict
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, overload
+
+import numpy as np
+
+from protocol.dialect.generated import pdg as mav
+from protocol.errors import DecodeError, EncodeError
+from protocol.messages import (
+    Announcement,
+    Array,
+    Command,
+    CommandAck,
+    CommandRequest,
+    CommandResult,
+    GuidanceDiagnostics,
+    Heartbeat,
+    Message,
+    Setpoint,
+    SetpointKind,
+    StatusText,
+    VehicleState,
+)
+from protocol.signing import SIGNATURE_BLOCK_LEN, SignatureChecker, Signing
+
+MAGIC_V1 = 0xFE
+MAGIC_V2 = 0xFD
+HEADER_LEN = 10
+CRC_LEN = 2
+MIN_FRAME_LEN = HEADER_LEN + CRC_LEN
+IFLAG_SIGNED = 0x01
+STATUSTEXT_MAX_BYTES = 50
+PARAM_ID_MAX_BYTES = 16
+
+VEHICLE_MAV_TYPE = mav.MAV_TYPE_ROCKET
+VEHICLE_AUTOPILOT = mav.MAV_AUTOPILOT_GENERIC
+GUIDANCE_MAV_TYPE = mav.MAV_TYPE_ONBOARD_CONTROLLER
+GUIDANCE_AUTOPILOT = mav.MAV_AUTOPILOT_INVALID
+ACTIVE_BASE_MODE = mav.MAV_MODE_FLAG_SAFETY_ARMED | mav.MAV_MODE_FLAG_GUIDED_ENABLED
+
+_IGNORE_POSITION_VELOCITY = (
+    mav.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_Z_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+)
+_IGNORE_AX_AZ = mav.POSITION_TARGET_TYPEMASK_AX_IGNORE | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+SETPOINT_TYPE_MASK_ACCELERATION = (
+    _IGNORE_POSITION_VELOCITY
+    | mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)
+"""type_mask of an acceleration setpoint (3135): position, velocity, yaw and yaw rate ignored."""
+SETPOINT_TYPE_MASK_FORCE = SETPOINT_TYPE_MASK_ACCELERATION | mav.POSITION_TARGET_TYPEMASK_FORCE_SET
+"""type_mask of a force setpoint (3647): the acceleration mask plus the FORCE bit (512)."""
+
+_UINT32_MAX = 2**32 - 1
+
+
+# --- wire resolution --------------------------------------------------------------------------
+
+
+@overload
+def wire_float32(x: float) -> float: ...
+@overload
+def wire_float32(x: Array) -> Array: ...
+def wire_float32(x: float | Array) -> float | Array:
+    """``x`` rounded to the nearest float32 (as float64): what a float32 wire field carries.
+
+    Values beyond the float32 range become ``inf``, which the codec refuses to encode.
+    """
+    with np.errstate(over="ignore"):
+        if isinstance(x, np.ndarray):
+            return np.asarray(x, dtype=np.float64).astype(np.float32).astype(np.float64)
+        return float(np.float32(x))
+
+
+def time_ms(time_s: float) -> int:
+    """The wire stamp of sim time ``time_s``: whole milliseconds, ``round(time_s * 1000)``."""
+    return round(time_s * 1000.0)
+
+
+def wire_time_s(time_s: float) -> float:
+    """Sim time as it arrives: ``time_ms(time_s) / 1000``."""
+    return time_ms(time_s) / 1000.0
+
+
+def wire_state(state: VehicleState) -> VehicleState:
+    """``state`` at wire resolution: what ``decode(encode(state))`` assembles to."""
+    return VehicleState(
+        wire_time_s(state.time_s),
+        wire_float32(np.asarray(state.r_m, dtype=np.float64)),
+        wire_float32(np.asarray(state.v_m_s, dtype=np.float64)),
+        wire_float32(float(state.mass_kg)),
+        wire_float32(float(state.propellant_kg)),
+    )
+
+
+def wire_setpoint(setpoint: Setpoint) -> Setpoint:
+    """``setpoint`` at wire resolution: what ``decode(encode(setpoint))`` gives."""
+    return Setpoint(
+        wire_time_s(setpoint.time_s),
+        wire_float32(np.asarray(setpoint.value, dtype=np.float64)),
+        setpoint.kind,
+    )
+
+
+# --- decoded types ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PositionPart:
+    """LOCAL_POSITION_NED in the internal frame: one half of a :class:`VehicleState`."""
+
+    time_ms: int
+    r_m: Array
+    v_m_s: Array
+
+
+@dataclass(frozen=True)
+class MassPart:
+    """PDG_MASS: the other half of a :class:`VehicleState`, with the same stamp."""
+
+    time_ms: int
+    mass_kg: float
+    propellant_kg: float
+
+
+@dataclass(frozen=True)
+class VehiclePart:
+    """PDG_VEHICLE: the limits half of an :class:`Announcement`."""
+
+    wet_mass_kg: float
+    dry_mass_kg: float
+    exhaust_velocity_m_s: float
+    fx_max_n: float
+    fz_max_n: float
+
+
+@dataclass(frozen=True)
+class MissionPart:
+    """PDG_MISSION: the mission half of an :class:`Announcement`."""
+
+    tf_s: float
+    zf_m: float
+    glide_slope_rad: float
+    gravity_m_s2: float
+    target_x_m: float
+    dt_s: float
+
+
+@dataclass(frozen=True)
+class Other:
+    """A valid MAVLink message the runtimes do not model (e.g. a ground tool's PARAM_REQUEST_LIST).
+
+    ``fields`` is pymavlink's view of the payload (char arrays as ``str``).
+    """
+
+    name: str
+    msg_id: int
+    fields: Mapping[str, Any]
+
+
+Part = PositionPart | MassPart | VehiclePart | MissionPart
+Incoming = Message | Other
+"""What :class:`Assembler` hands on: a whole domain message, or an :class:`Other`."""
+
+
+@dataclass(frozen=True)
+class Decoded:
+    """One decoded frame: who sent it (MAVLink system/component id) and what it says."""
+
+    system_id: int
+    component_id: int
+    message: Incoming | Part
+    seq: int = 0
+    signed: bool = False
+
+
+# --- the codec --------------------------------------------------------------------------------
+
+
+class _FrameSink:
+    """The file-like object the encoding MAVLink instance writes each packed frame into."""
+
+    def __init__(self) -> None:
+        self._frames: list[bytes] = []
+
+    def write(self, data: bytes) -> None:
+        self._frames.append(bytes(data))
+
+    def take(self) -> bytes:
+        if len(self._frames) != 1:
+            raise EncodeError("internal", f"expected one packed frame, got {len(self._frames)}")
+        return self._frames.pop()
+
+
+def _check_id(name: str, value: int) -> int:
+    if not isinstance(value, int) or not 1 <= value <= 255:
+        raise ValueError(f"{name} {value!r} must be an int in 1..255")
+    return value
+
+
+def _check_target(name: str, value: int) -> int:
+    if not isinstance(value, int) or not 0 <= value <= 255:
+        raise EncodeError("out_of_range", f"{name} {value!r} must be in 0..255")
+    return value
+
+
+def _stamp(time_s: float) -> int:
+    if not math.isfinite(time_s):
+        raise EncodeError("non_finite", f"time_s {time_s!r}")
+    ms = time_ms(time_s)
+    if not 0 <= ms <= _UINT32_MAX:
+        raise EncodeError("out_of_range", f"time_s {time_s!r} does not fit a uint32 ms stamp")
+    return ms
+
+
+def _f32(name: str, value: float) -> float:
+    """A finite float32 value for the wire, or :class:`EncodeError`."""
+    if not math.isfinite(value):
+        raise EncodeError("non_finite", f"{name} = {value!r}")
+    rounded = wire_float32(float(value))
+    if not math.isfinite(rounded):
+        raise EncodeError("out_of_range", f"{name} = {value!r} overflows float32")
+    return rounded
+
+
+def _plane(name: str, value: Array) -> tuple[float, float]:
+    """A 2-vector (x downrange, z up) as finite float32 values."""
+    vec = np.asarray(value, dtype=np.float64)
+    if vec.shape != (2,):
+        raise EncodeError("bad_shape", f"{name} has shape {vec.shape}, expected (2,)")
+    return _f32(f"{name}[0]", float(vec[0])), _f32(f"{name}[1]", float(vec[1]))
+
+
+def _f64(name: str, value: float) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise EncodeError("non_finite", f"{name} = {value!r}")
+    return value
+
+
+def _finite(name: str, *values: float) -> None:
+    if not all(math.isfinite(v) for v in values):
+        raise DecodeError("non_finite", name)
+
+
+def _utf8_prefix(text: str, limit: int) -> bytes:
+    """The longest prefix of ``text`` whose UTF-8 encoding fits ``limit`` bytes."""
+    return text.encode("utf-8")[:limit].decode("utf-8", "ignore").encode("utf-8")
+
+
+class Codec:
+    """Encodes domain messages as MAVLink 2 frames from ``system_id``/``component_id``, and
+    decodes frames addressed to it.
+
+    ``signing``: when given, every outgoing frame is signed, and :meth:`decode` accepts only
+    frames correctly signed with the same key and newer than the last one of their stream
+    (``"unsigned"``, ``"bad_signature"``, ``"replay"``). Without it, frames are sent unsigned
+    and signatures on received frames are not checked.
+    """
+
+    def __init__(self, system_id: int, component_id: int, signing: Signing | None = None) -> None:
+        self.system_id = _check_id("system_id", system_id)
+        self.component_id = _check_id("component_id", component_id)
+        self.signing = signing
+        self._sink = _FrameSink()
+        self._mav = mav.MAVLink(self._sink, srcSystem=system_id, srcComponent=component_id)
+        if signing is not None:
+            self._mav.signing.secret_key = signing.key
+            self._mav.signing.link_id = signing.link_id
+            self._mav.signing.sign_outgoing = True
+        # Decoding uses a separate instance and only its per-frame ``decode``: no stream buffer,
+        # so nothing from one frame can leak into the next. Its own signing stays off; signatures
+        # are checked by ``self._checker``.
+        self._parser = mav.MAVLink(None)
+        self._checker = SignatureChecker(signing) if signing is not None else None
+
+    # --- encoding -----------------------------------------------------------------------------
+
+    def encode(
+        self, message: Message, *, target_system: int = 0, target_component: int = 0
+    ) -> list[bytes]:
+        """The frames that carry ``message``, in sending order.
+
+        VehicleState: LOCAL_POSITION_NED then PDG_MASS, both stamped ``round(time_s * 1000)`` ms,
+        values in float32 (see :func:`wire_state`). Announcement: PDG_VEHICLE then PDG_MISSION,
+        doubles. Setpoint: SET_POSITION_TARGET_LOCAL_NED, float32 (see :func:`wire_setpoint`).
+        Every other message is one frame. Values the wire cannot carry raise
+        :class:`EncodeError` (non-finite, float32 overflow, stamp outside uint32 ms).
+        ``target_system``/``target_component`` address the frames that have target fields
+        (SET_POSITION_TARGET_LOCAL_NED, COMMAND_LONG, COMMAND_ACK); 0 means broadcast. A
+        :class:`CommandRequest` carries its own ``target_system``, which wins over a zero
+        ``target_system``; a different non-zero one is an :class:`EncodeError`.
+        """
+        _check_target("target_system", target_system)
+        _check_target("target_component", target_component)
+        m = self._mav
+        if isinstance(message, VehicleState):
+            return [self.encode_position(message), self._pack(self._mass_msg(message))]
+        if isinstance(message, Announcement):
+            return [
+                self._pack(
+                    m.pdg_vehicle_encode(
+                        _f64("wet_mass_kg", message.wet_mass_kg),
+                        _f64("dry_mass_kg", message.dry_mass_kg),
+                        _f64("exhaust_velocity_m_s", message.exhaust_velocity_m_s),
+                        _f64("fx_max_n", message.fx_max_n),
+                        _f64("fz_max_n", message.fz_max_n),
+                    )
+                ),
+                self._pack(
+                    m.pdg_mission_encode(
+                        _f64("tf_s", message.tf_s),
+                        _f64("zf_m", message.zf_m),
+                        _f64("glide_slope_rad", message.glide_slope_rad),
+                        _f64("gravity_m_s2", message.gravity_m_s2),
+                        _f64("target_x_m", message.target_x_m),
+                        _f64("dt_s", message.dt_s),
+                    )
+                ),
+            ]
+        if isinstance(message, Setpoint):
+            return [self._pack(self._setpoint_msg(message, target_system, target_component))]
+        if isinstance(message, Heartbeat):
+            if message.is_guidance:
+                kind, autopilot = GUIDANCE_MAV_TYPE, GUIDANCE_AUTOPILOT
+            else:
+                kind, autopilot = VEHICLE_MAV_TYPE, VEHICLE_AUTOPILOT
+            base_mode = ACTIVE_BASE_MODE if message.active else 0
+            status = mav.MAV_STATE_ACTIVE if message.active else mav.MAV_STATE_STANDBY
+            return [self._pack(m.heartbeat_encode(kind, autopilot, base_mode, 0, status, 3))]
+        if isinstance(message, CommandRequest):
+            return [self._pack(self._command_msg(message, target_system, target_component))]
+        if isinstance(message, CommandAck):
+            return [
+                self._pack(
+                    m.command_ack_encode(
+                        int(message.command),
+                        int(message.result),
+                        0,
+                        0,
+                        target_system,
+                        target_component,
+                    )
+                )
+            ]
+        if isinstance(message, StatusText):
+            if not 0 <= message.severity <= 7:
+                raise EncodeError("out_of_range", f"severity {message.severity} not in 0..7")
+            text = _utf8_prefix(message.text, STATUSTEXT_MAX_BYTES)
+            return [self._pack(m.statustext_encode(message.severity, text))]
+        if isinstance(message, GuidanceDiagnostics):
+            if not 0 <= message.rejected_total <= _UINT32_MAX:
+                raise EncodeError("out_of_range", f"rejected_total {message.rejected_total}")
+            return [
+                self._pack(
+                    m.pdg_guidance_diag_encode(
+                        _stamp(message.time_s),
+                        wire_float32(float(message.residual)),  # NaN/inf allowed: diagnostics
+                        int(message.rejected_total),
+                    )
+                )
+            ]
+        raise EncodeError("unsupported", f"cannot encode {type(message).__name__}")
+
+    def encode_position(self, state: VehicleState) -> bytes:
+        """LOCAL_POSITION_NED alone (the first frame of ``encode(state)``), for ground tools."""
+        x, z = _plane("r_m", state.r_m)
+        vx, vz = _plane("v_m_s", state.v_m_s)
+        return self._pack(
+            self._mav.local_position_ned_encode(_stamp(state.time_s), x, 0.0, -z, vx, 0.0, -vz)
+        )
+
+    def encode_param_value(self, param_id: str, value: float, index: int, count: int) -> bytes:
+        """PARAM_VALUE (REAL32) answering a ground tool's PARAM_REQUEST_LIST/READ."""
+        name = param_id.encode("ascii", "replace")
+        if not param_id.isascii() or not 1 <= len(name) <= PARAM_ID_MAX_BYTES:
+            raise EncodeError("bad_param_id", f"{param_id!r}: 1..16 ASCII characters")
+        return self._pack(
+            self._mav.param_value_encode(
+                name, _f32(param_id, value), mav.MAV_PARAM_TYPE_REAL32, count, index
+            )
+        )
+
+    def encode_sys_status(self, *, battery_remaining_pct: int = -1) -> bytes:
+        """SYS_STATUS with no sensors reported and unknown battery voltage/current."""
+        unknown_voltage, unknown_current = 0xFFFF, -1
+        counters = (0, 0, 0, 0, 0, 0)  # drop rate, comm errors, error counts 1..4
+        return self._pack(
+            self._mav.sys_status_encode(
+                0, 0, 0, 0, unknown_voltage, unknown_current, battery_remaining_pct, *counters
+            )
+        )
+
+    def encode_raw(self, name: str, **fields: Any) -> bytes:
+        """Escape hatch: any message of the dialect by its MAVLink name, fields as pymavlink
+        expects them (char arrays as ``bytes``, no frame conversion). For ground-tool traffic
+        only; domain messages go through :meth:`encode`."""
+        builder = getattr(self._mav, f"{name.lower()}_encode", None)
+        if builder is None:
+            raise EncodeError("unknown_message", name)
+        try:
+            message = builder(**fields)
+        except TypeError as exc:
+            raise EncodeError("bad_fields", f"{name}: {exc}") from None
+        return self._pack(message)
+
+    def _mass_msg(self, state: VehicleState) -> Any:
+        return self._mav.pdg_mass_encode(
+            _stamp(state.time_s),
+            _f32("mass_kg", state.mass_kg),
+            _f32("propellant_kg", state.propellant_kg),
+        )
+
+    def _setpoint_msg(self, sp: Setpoint, target_system: int, target_component: int) -> Any:
+        fx, fz = _plane("value", sp.value)
+        if sp.kind is SetpointKind.FORCE:
+            mask = SETPOINT_TYPE_MASK_FORCE
+        elif sp.kind is SetpointKind.ACCELERATION:
+            mask = SETPOINT_TYPE_MASK_ACCELERATION
+        else:
+            raise EncodeError("unsupported", f"setpoint kind {sp.kind!r}")
+        return self._mav.set_position_target_local_ned_encode(
+            _stamp(sp.time_s),
+            target_system,
+            target_component,
+            mav.MAV_FRAME_LOCAL_NED,
+            mask,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            fx,
+            0.0,
+            -fz,
+            0.0,
+            0.0,
+        )
+
+    def _command_msg(self, cmd: CommandRequest, target_system: int, target_component: int) -> Any:
+        system = _check_target("target_system", cmd.target_system)
+        if target_system not in (0, system):
+            raise EncodeError("target_conflict", f"{target_system} vs {system}")
+        params = [0.0] * 7
+        if cmd.command is Command.ABORT:
+            params[0] = 1.0  # MAV_CMD_DO_FLIGHTTERMINATION: terminate when param1 > 0.5
+        elif cmd.command is Command.REQUEST_ANNOUNCEMENT:
+            params[0] = float(mav.MAVLINK_MSG_ID_PDG_VEHICLE)
+        return self._mav.command_long_encode(system, target_component, int(cmd.command), 0, *params)
+
+    def _pack(self, message: Any) -> bytes:
+        if self.signing is not None:
+            # Outgoing timestamps are monotonic: pymavlink adds 1 per signed frame, and the
+            # wall clock only ever moves the counter forward.
+            self._mav.signing.timestamp = max(
+                self._mav.signing.timestamp, self.signing.timestamp_now()
+            )
+        try:
+            self._mav.send(message)
+        except (struct.error, OverflowError, TypeError, ValueError) as exc:
+            raise EncodeError("out_of_range", f"{message.get_type()}: {exc}") from None
+        return self._sink.take()
+
+    # --- decoding -----------------------------------------------------------------------------
+
+    def decode(self, frame: bytes) -> Decoded:
+        """Decode exactly one whole MAVLink 2 frame; anything else is a :class:`DecodeError`."""
+        try:
+            return self._decode(bytes(frame))
+        except DecodeError:
+            raise
+        except Exception as exc:  # pymavlink or numpy on hostile input: a label, never a crash
+            raise DecodeError("malformed", f"{type(exc).__name__}: {exc}") from None
+
+    def _decode(self, frame: bytes) -> Decoded:
+        n = len(frame)
+        if n == 0:
+            raise DecodeError("truncated", "empty frame")
+        if frame[0] == MAGIC_V1:
+            raise DecodeError("mavlink1", "MAVLink 1 frames are not accepted")
+        if frame[0] != MAGIC_V2:
+            raise DecodeError("bad_magic", f"first byte 0x{frame[0]:02x}")
+        if n < MIN_FRAME_LEN:
+            raise DecodeError("truncated", f"{n} bytes")
+        payload_len, incompat = frame[1], frame[2]
+        seq, system_id, component_id = frame[4], frame[5], frame[6]
+        msg_id = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+        if incompat & ~IFLAG_SIGNED:
+            raise DecodeError("bad_flags", f"incompat_flags 0x{incompat:02x}")
+        signed = bool(incompat & IFLAG_SIGNED)
+        expected = HEADER_LEN + payload_len + CRC_LEN + (SIGNATURE_BLOCK_LEN if signed else 0)
+        if n < expected:
+            raise DecodeError("truncated", f"{n} of {expected} bytes")
+        if n > expected:
+            raise DecodeError("trailing_bytes", f"{n - expected} bytes after the frame")
+        msg_type = mav.mavlink_map.get(msg_id)
+        if msg_type is None:
+            raise DecodeError("unknown_message", f"message id {msg_id}")
+        crc = mav.x25crc(frame[1 : HEADER_LEN + payload_len])
+        crc.accumulate(bytes((msg_type.crc_extra,)))
+        (wire_crc,) = struct.unpack_from("<H", frame, HEADER_LEN + payload_len)
+        if crc.crc != wire_crc:
+            raise DecodeError("bad_crc", f"message id {msg_id}")
+        if self._checker is not None:
+            self._checker.check(frame, signed, system_id, component_id)
+        try:
+            msg = self._parser.decode(bytearray(frame))
+        except mav.MAVError as exc:
+            raise DecodeError("malformed", exc.message) from None
+        self._check_addressed_to_me(msg)
+        return Decoded(system_id, component_id, self._to_domain(msg, msg_id), seq, signed)
+
+    def _check_addressed_to_me(self, msg: Any) -> None:
+        system = getattr(msg, "target_system", 0)
+        component = getattr(msg, "target_component", 0)
+        if system not in (0, self.system_id) or component not in (0, self.component_id):
+            raise DecodeError(
+                "wrong_target",
+                f"{msg.get_type()} for {system}/{component}, I am "
+                f"{self.system_id}/{self.component_id}",
+            )
+
+    def _to_domain(self, msg: Any, msg_id: int) -> Incoming | Part:
+        name = msg.get_type()
+        if name == "LOCAL_POSITION_NED":
+            _finite(name, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+            if msg.y != 0.0 or msg.vy != 0.0:
+                raise DecodeError("out_of_plane", f"{name} east {msg.y}, {msg.vy}")
+            return PositionPart(
+                msg.time_boot_ms,
+                np.array([msg.x, -msg.z], dtype=np.float64),
+                np.array([msg.vx, -msg.vz], dtype=np.float64),
+            )
+        if name == "PDG_MASS":
+            _finite(name, msg.mass_kg, msg.propellant_kg)
+            return MassPart(msg.time_boot_ms, float(msg.mass_kg), float(msg.propellant_kg))
+        if name == "PDG_VEHICLE":
+            part = VehiclePart(
+                msg.wet_mass_kg,
+                msg.dry_mass_kg,
+                msg.exhaust_velocity_m_s,
+                msg.fx_max_n,
+                msg.fz_max_n,
+            )
+            _finite(name, *vars(part).values())
+            return part
+        if name == "PDG_MISSION":
+            mission = MissionPart(
+                msg.tf_s, msg.zf_m, msg.glide_slope_rad, msg.gravity_m_s2, msg.target_x_m, msg.dt_s
+            )
+            _finite(name, *vars(mission).values())
+            return mission
+        if name == "SET_POSITION_TARGET_LOCAL_NED":
+            return self._setpoint(msg)
+        if name == "HEARTBEAT":
+            active = msg.system_status == mav.MAV_STATE_ACTIVE
+            if msg.type == GUIDANCE_MAV_TYPE and msg.autopilot == GUIDANCE_AUTOPILOT:
+                return Heartbeat(is_guidance=True, active=active)
+            if msg.type == VEHICLE_MAV_TYPE and msg.autopilot == VEHICLE_AUTOPILOT:
+                return Heartbeat(is_guidance=False, active=active)
+        elif name == "COMMAND_LONG":
+            command = self._command(msg)
+            if command is not None:
+                return CommandRequest(command, msg.target_system)
+        elif name == "COMMAND_ACK":
+            if msg.command in _COMMANDS and msg.result in _RESULTS:
+                return CommandAck(Command(msg.command), CommandResult(msg.result))
+        elif name == "STATUSTEXT":
+            # pymavlink decodes the text as ASCII; decode its raw bytes as UTF-8 instead.
+            raw = getattr(msg, "_text_raw", None)
+            if isinstance(raw, bytes):
+                text = raw.split(b"\x00", 1)[0].decode("utf-8", "replace")
+            else:
+                text = str(msg.text)
+            return StatusText(msg.severity, text)
+        elif name == "PDG_GUIDANCE_DIAG":
+            return GuidanceDiagnostics(
+                msg.time_boot_ms / 1000.0, float(msg.residual), msg.rejected_total
+            )
+        fields = msg.to_dict()
+        fields.pop("mavpackettype", None)
+        return Other(name, msg_id, fields)
+
+    @staticmethod
+    def _setpoint(msg: Any) -> Setpoint:
+        name = "SET_POSITION_TARGET_LOCAL_NED"
+        if msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED:
+            raise DecodeError("unsupported_setpoint", f"coordinate_frame {msg.coordinate_frame}")
+        mask = msg.type_mask
+        if mask & _IGNORE_POSITION_VELOCITY != _IGNORE_POSITION_VELOCITY or mask & _IGNORE_AX_AZ:
+            raise DecodeError("unsupported_setpoint", f"type_mask {mask}: need afx/afz only")
+        _finite(name, msg.afx, msg.afy, msg.afz)
+        if msg.afy != 0.0:
+            raise DecodeError("out_of_plane", f"{name} afy {msg.afy}")
+        force = mask & mav.POSITION_TARGET_TYPEMASK_FORCE_SET
+        kind = SetpointKind.FORCE if force else SetpointKind.ACCELERATION
+        value = np.array([msg.afx, -msg.afz], dtype=np.float64)
+        return Setpoint(msg.time_boot_ms / 1000.0, value, kind)
+
+    @staticmethod
+    def _command(msg: Any) -> Command | None:
+        """The modelled command a COMMAND_LONG asks for, or None (then it decodes to Other)."""
+        if msg.command not in _COMMANDS:
+            return None
+        command = Command(msg.command)
+        if command is Command.ABORT and not msg.param1 > 0.5:
+            return None
+        if command is Command.REQUEST_ANNOUNCEMENT and msg.param1 != mav.MAVLINK_MSG_ID_PDG_VEHICLE:
+            return None
+        return command
+
+
+_COMMANDS = frozenset(int(c) for c in Command)
+_RESULTS = frozenset(int(r) for r in CommandResult)
+
+
+# --- pairing halves ---------------------------------------------------------------------------
+
+
+class Assembler:
+    """Pairs the two halves of a state (by source and stamp) and of an announcement (by source).
+
+    ``feed`` returns the whole :class:`VehicleState`/:class:`Announcement` once both halves of it
+    have arrived, any other decoded message unchanged, and None while a half waits for its
+    partner. A source is (system id, component id). Memory is bounded: at most ``max_pending``
+    unpaired stamps per source (the oldest stamp is evicted first) and ``max_sources`` sources
+    (least recently heard evicted first); ``evicted`` counts what was dropped that way. Pure:
+    no I/O, no clock.
+    """
+
+    def __init__(self, max_pending: int = 4, max_sources: int = 64) -> None:
+        if max_pending < 1 or max_sources < 1:
+            raise ValueError("max_pending and max_sources must be >= 1")
+        self.max_pending, self.max_sources = max_pending, max_sources
+        self._states: OrderedDict[
+            tuple[int, int], dict[int, tuple[PositionPart | None, MassPart | None]]
+        ] = OrderedDict()
+        self._announcements: OrderedDict[
+            tuple[int, int], tuple[VehiclePart | None, MissionPart | None]
+        ] = OrderedDict()
+        self.evicted = 0
+
+    def feed(self, decoded: Decoded) -> Incoming | None:
+        msg = decoded.message
+        source = (decoded.system_id, decoded.component_id)
+        if isinstance(msg, PositionPart | MassPart):
+            return self._feed_state(source, msg)
+        if isinstance(msg, VehiclePart | MissionPart):
+            return self._feed_announcement(source, msg)
+        return msg
+
+    def _feed_state(
+        self, source: tuple[int, int], part: PositionPart | MassPart
+    ) -> Incoming | None:
+        pending = self._states.get(source)
+        if pending is None:
+            pending = self._states[source] = {}
+            self._bound_sources(self._states)
+        self._states.move_to_end(source)
+        position, mass = pending.pop(part.time_ms, (None, None))
+        if isinstance(part, PositionPart):
+            position = part
+        else:
+            mass = part
+        if position is not None and mass is not None:
+            return VehicleState(
+                position.time_ms / 1000.0,
+                position.r_m,
+                position.v_m_s,
+                mass.mass_kg,
+                mass.propellant_kg,
+            )
+        pending[part.time_ms] = (position, mass)
+        while len(pending) > self.max_pending:
+            del pending[min(pending)]  # keep the newest stamps
+            self.evicted += 1
+        return None
+
+    def _feed_announcement(
+        self, source: tuple[int, int], part: VehiclePart | MissionPart
+    ) -> Incoming | None:
+        if source not in self._announcements:
+            self._announcements[source] = (None, None)
+            self._bound_sources(self._announcements)
+        self._announcements.move_to_end(source)
+        vehicle, mission = self._announcements[source]
+        if isinstance(part, VehiclePart):
+            vehicle = part
+        else:
+            mission = part
+        if vehicle is None or mission is None:
+            self._announcements[source] = (vehicle, mission)
+            return None
+        del self._announcements[source]
+        return Announcement(**vars(vehicle), **vars(mission))
+
+    def _bound_sources(self, table: OrderedDict[tuple[int, int], Any]) -> None:
+        while len(table) > self.max_sources:
+            table.popitem(last=False)
+            self.evicted += 1

@@ -1,0 +1,1 @@
+"""The pdg MAVLink dialect: pdg.xml and its mavgen output."""
