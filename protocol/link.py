@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from protocol.codec import Assembler, Codec, Incoming
-from protocol.errors import DecodeError, TransportTimeout
+from protocol.errors import DecodeError
 from protocol.messages import Message
 from protocol.transport import Transport
 
@@ -61,5 +61,4 @@ class MavlinkLink:
             message = self._assembler.feed(decoded)
             if message is not None:
                 return Received(datagram.peer, decoded.system_id, decoded.component_id, message)
-            if self._clock() >= deadline:
-                raise TransportTimeout("no whole message before the deadline")
+            # a half of a two-frame message: its other half is usually already queued

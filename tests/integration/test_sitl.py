@@ -1,0 +1,94 @@
+"""The SITL over the real protocol: service process + vehicles, zenoh and UDP, on loopback."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from pdg.links import LinkOptions
+from pdg.simulate import SimulateConfig, run_cases
+from pdg.vehicle_cmd import VehicleRunConfig, fly_all
+from sim_vehicle.scenario import load_scenario
+
+IGNORED = {"wall_s"}  # the only field that depends on the machine
+
+
+def simulate_records(case_id: int) -> dict[int, dict[str, Any]]:
+    runs = run_cases(SimulateConfig(law="critic", cases=(case_id,), seed=0), load_scenario())
+    return {r["ic"]: r for r in runs[0].records}
+
+
+def assert_records_identical(sim: dict[int, dict[str, Any]], flown: list[dict[str, Any]]) -> None:
+    assert len(flown) == len(sim)
+    for record in flown:
+        assert record.get("error") is None, record.get("error")
+        expected = sim[record["ic"]]
+        for key, value in expected.items():
+            if key not in IGNORED:
+                assert record[key] == value, (record["ic"], key, record[key], value)
+
+
+@pytest.mark.timeout(240)
+def test_lockstep_over_zenoh_reproduces_simulate(service_factory: Any, tmp_path: Path) -> None:
+    svc = service_factory()
+    config = VehicleRunConfig(case_id=1, out_dir=tmp_path, link=LinkOptions(port=svc.port))
+    flown = fly_all(config, threading.Event())  # 20 vehicles at once, one service
+    assert_records_identical(simulate_records(1), flown)
+    for record in flown:
+        assert record["failsafe_samples"] == {"guided": 500}
+    assert svc.stop() < 1.0
+
+
+@pytest.mark.timeout(240)
+def test_lockstep_over_udp_reproduces_simulate(service_factory: Any, tmp_path: Path) -> None:
+    svc = service_factory(transport="udp")
+    link = LinkOptions(transport="udp", udp_service=("127.0.0.1", svc.port))
+    flown = fly_all(VehicleRunConfig(case_id=1, out_dir=tmp_path, link=link), threading.Event())
+    assert_records_identical(simulate_records(1), flown)
+    assert svc.stop() < 1.0
+
+
+@pytest.mark.timeout(180)
+def test_realtime_speed_1_lands(service_factory: Any, tmp_path: Path) -> None:
+    svc = service_factory()
+    config = VehicleRunConfig(
+        case_id=1, ics=(10,), mode="realtime", speed=1.0, out_dir=tmp_path,
+        link=LinkOptions(port=svc.port),
+    )  # fmt: skip
+    (record,) = fly_all(config, threading.Event())
+    assert record.get("error") is None
+    assert record["precise"], record
+    modes = record["failsafe_samples"]
+    assert modes.get("fallback", 0) <= 1  # only before the very first setpoint arrives
+    svc.stop()
+
+
+@pytest.mark.timeout(120)
+def test_vehicle_without_service_fails_with_reason_and_logs(tmp_path: Path) -> None:
+    from tests.integration.conftest import free_port
+
+    config = VehicleRunConfig(
+        case_id=2, ics=(0,), start_timeout_s=1.5, out_dir=tmp_path,
+        link=LinkOptions(port=free_port()),
+    )  # fmt: skip
+    (record,) = fly_all(config, threading.Event())
+    assert "MISSION_START" in record["error"]
+    assert (tmp_path / "lander-c2-00.tlog").stat().st_size > 0  # the announcements it sent
+    assert (tmp_path / "lander-c2-00.json").exists()
+
+
+@pytest.mark.timeout(120)
+def test_service_law_comes_from_its_config(service_factory: Any, tmp_path: Path) -> None:
+    cfg = tmp_path / "service.toml"
+    cfg.write_text('[service]\ndefault_law = "zemzev"\n')
+    svc = service_factory("--config", str(cfg))
+    config = VehicleRunConfig(
+        case_id=2, ics=(0,), out_dir=tmp_path, link=LinkOptions(port=svc.port)
+    )
+    (record,) = fly_all(config, threading.Event())
+    zemzev = run_cases(SimulateConfig(law="zemzev", cases=(2,)), load_scenario())
+    assert record["fuel_kg"] == zemzev[0].records[0]["fuel_kg"]
+    svc.stop()
