@@ -101,7 +101,7 @@ def _add_vehicle_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from service.guidance import LAWS
+    from service.guidance import DEFAULT_LAW, LAWS
 
     parser = argparse.ArgumentParser(prog="pdg", description="Mars powered-descent guidance")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -113,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Fly the scenario's initial conditions in-process. " + LANDED_HELP,
     )
     _add_simulation_args(p)
-    p.add_argument("--law", default="critic", choices=sorted(LAWS), help="guidance law")
+    p.add_argument("--law", default=DEFAULT_LAW, choices=sorted(LAWS), help="guidance law")
     p.add_argument("--law-params", type=_law_params, default={}, help="JSON overrides")
     p.add_argument("--no-disturbance", action="store_true", help="turn the disturbance off")
     p.add_argument("--json", dest="json_path", help="write records to FILE, or - for stdout")
@@ -136,7 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="service + one vehicle per IC over zenoh, no set-up needed")
     _add_vehicle_args(p)
-    p.add_argument("--law", default="critic", choices=sorted(LAWS))
+    p.add_argument("--law", default=DEFAULT_LAW, choices=sorted(LAWS))
     p.add_argument("--transport", choices=("zenoh", "udp"), default="zenoh")
     p.add_argument("--no-plots", action="store_true")
 

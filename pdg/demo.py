@@ -25,6 +25,7 @@ import numpy as np
 from pdg.links import LinkOptions
 from pdg.records import format_case_table
 from pdg.vehicle_cmd import VehicleRunConfig, fly_all, vehicle_name
+from service.guidance import DEFAULT_LAW
 from sim_vehicle.outcome import Trajectory
 from sim_vehicle.scenario import load_scenario
 
@@ -32,7 +33,7 @@ from sim_vehicle.scenario import load_scenario
 @dataclass(frozen=True)
 class DemoConfig:
     case_id: int = 1
-    law: str = "critic"
+    law: str = DEFAULT_LAW
     seed: int = 0
     mode: Literal["lockstep", "realtime"] = "lockstep"
     speed: float = 1.0

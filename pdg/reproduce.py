@@ -18,7 +18,7 @@ from pdg.simulate import CaseRun, SimulateConfig, run_cases
 from sim_vehicle.outcome import SATURATION_FRACTION
 from sim_vehicle.scenario import load_scenario
 
-LAWS = ("paper-critic", "critic", "zemzev")
+LAWS = ("paper-critic", "critic", "critic-cone", "zemzev")
 EXTRA_SEEDS = (1, 2, 3, 4)
 CLAIMED_SATURATION_S = {1: 4.5, 2: 3.1, 3: 3.7}
 CLAIMED_MAX_FUEL_KG = {1: 4356.0, 2: 5857.0, 3: 6693.0}

@@ -10,13 +10,13 @@ from typing import Any, TextIO
 
 from pdg.closed_loop import EpisodeResult, fly, ic_rng
 from pdg.records import Record, format_case_table, make_record
-from service.guidance import make_law
+from service.guidance import DEFAULT_LAW, make_law
 from sim_vehicle.scenario import Scenario, load_scenario
 
 
 @dataclass(frozen=True)
 class SimulateConfig:
-    law: str = "critic"
+    law: str = DEFAULT_LAW
     cases: tuple[int, ...] | None = None
     scenario_path: Path | None = None
     seed: int = 0

@@ -21,6 +21,7 @@ from pdg.links import LinkOptions, vehicle_codec, vehicle_transport
 from pdg.service_cmd import install_stop_handlers
 from protocol.link import MavlinkLink
 from protocol.zenoh_transport import open_session
+from service.guidance import DEFAULT_LAW
 from sim_vehicle.failsafe import FailsafeConfig
 from sim_vehicle.runtime import VehicleConfig, VehicleRuntime, write_summary
 from sim_vehicle.scenario import Scenario, load_scenario
@@ -42,7 +43,7 @@ class VehicleRunConfig:
     hold_s: float = 0.5
     name_prefix: str = "lander"
     first_system_id: int = 1
-    law_label: str = "critic"
+    law_label: str = DEFAULT_LAW
     out_dir: Path = Path("out")
     disturbance: bool = True
     link: LinkOptions = field(default_factory=LinkOptions)

@@ -1,7 +1,7 @@
 """Guidance service configuration (TOML): which law flies which vehicle.
 
 [service]
-default_law = "critic"
+default_law = "critic-cone"
 heartbeat_s = 1.0
 
 [[service.vehicles]]      # first match wins; ``match`` is a glob on the vehicle name
@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from pdg.errors import ConfigError
-from service.guidance import LAWS
+from service.guidance import DEFAULT_LAW, LAWS
 
 
 @dataclass(frozen=True)
@@ -32,7 +32,7 @@ class LawRule:
 
 @dataclass(frozen=True)
 class ServiceConfig:
-    default_law: str = "critic"
+    default_law: str = DEFAULT_LAW
     default_params: Mapping[str, Any] = field(default_factory=dict)
     heartbeat_s: float = 1.0
     rules: tuple[LawRule, ...] = ()
@@ -67,7 +67,7 @@ def parse_service_config(data: Mapping[str, Any], source: str = "<config>") -> S
     for key in table:
         if key not in known:
             raise ConfigError(f"service.{key}", f"unknown field; expected {sorted(known)}", source)
-    default_law = _law_name(table.get("default_law", "critic"), "service.default_law", source)
+    default_law = _law_name(table.get("default_law", DEFAULT_LAW), "service.default_law", source)
     default_params = _params(table.get("default_params", {}), "service.default_params", source)
     heartbeat = table.get("heartbeat_s", 1.0)
     if isinstance(heartbeat, bool) or not isinstance(heartbeat, int | float) or heartbeat <= 0:

@@ -2,8 +2,8 @@
 
 Vehicles are discovered from their traffic. Each gets a :class:`~service.session.Session` when
 its announcement arrives; the service then starts its mission with COMMAND_LONG
-(MISSION_START) and answers every accepted state with a setpoint that echoes its stamp (and, at 1 Hz, the
-law's diagnostics as PDG_GUIDANCE_DIAG).
+(MISSION_START) and answers every accepted state with a setpoint that echoes its stamp (and,
+at 1 Hz, the law's diagnostics as PDG_GUIDANCE_DIAG).
 Nothing that arrives can raise out of the loop: bad frames and bad states are counted by
 reason and reported with STATUSTEXT.
 """

@@ -8,12 +8,18 @@ from __future__ import annotations
 from typing import Any
 
 from pdg.errors import UnknownLawError
+from service.guidance.cone_filter import CriticCone, ZemZevCone
+from service.guidance.convex import Convex  # receding-horizon SOCP; needs the convex extra
 from service.guidance.critic import Critic
 from service.guidance.law import GuidanceLaw
 from service.guidance.paper_critic import PaperCritic
 from service.guidance.zemzev import ZemZev
 
-LAWS: dict[str, type] = {law.name: law for law in (PaperCritic, Critic, ZemZev)}
+LAWS: dict[str, type] = {
+    law.name: law for law in (PaperCritic, Critic, CriticCone, ZemZev, ZemZevCone, Convex)
+}
+DEFAULT_LAW = CriticCone.name
+"""The project's default: its own critic behind the glide-slope safety filter."""
 
 
 def make_law(name: str, **params: Any) -> GuidanceLaw:
@@ -26,4 +32,4 @@ def make_law(name: str, **params: Any) -> GuidanceLaw:
     return law
 
 
-__all__ = ["LAWS", "GuidanceLaw", "make_law"]
+__all__ = ["DEFAULT_LAW", "LAWS", "GuidanceLaw", "make_law"]

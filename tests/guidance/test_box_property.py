@@ -59,7 +59,9 @@ def _assert_in_box(force: np.ndarray) -> None:
 
 
 def test_registry_names() -> None:
-    assert set(LAWS) == {"paper-critic", "critic", "zemzev"}
+    assert set(LAWS) == {
+        "paper-critic", "critic", "critic-cone", "zemzev", "zemzev-cone", "convex"
+    }  # fmt: skip
     for name in LAWS:
         assert make_law(name).name == name
     with pytest.raises(UnknownLawError):

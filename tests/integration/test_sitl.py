@@ -11,13 +11,14 @@ import pytest
 from pdg.links import LinkOptions
 from pdg.simulate import SimulateConfig, run_cases
 from pdg.vehicle_cmd import VehicleRunConfig, fly_all
+from service.guidance import DEFAULT_LAW
 from sim_vehicle.scenario import load_scenario
 
 IGNORED = {"wall_s"}  # the only field that depends on the machine
 
 
 def simulate_records(case_id: int) -> dict[int, dict[str, Any]]:
-    runs = run_cases(SimulateConfig(law="critic", cases=(case_id,), seed=0), load_scenario())
+    runs = run_cases(SimulateConfig(law=DEFAULT_LAW, cases=(case_id,), seed=0), load_scenario())
     return {r["ic"]: r for r in runs[0].records}
 
 

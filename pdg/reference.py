@@ -1,0 +1,232 @@
+"""``pdg reference``: the fuel-optimal reference per initial condition, and its open-loop check.
+
+For each IC the convexified SOCP (:mod:`service.guidance.fuel_optimal`) is solved with the
+disturbance off. Its thrust is then held per control sample and flown open loop through the
+truth dynamics (RK4, disturbance off) to check that it lands: the miss measures what the
+discretisation leaves out. An infeasible IC is a record with its status, not an error.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from pdg.closed_loop import guidance_problem
+from pdg.records import Record
+from service.guidance.fuel_optimal import (
+    DEFAULT_ITERATIONS,
+    FuelOptimalResult,
+    FuelOptimalSocp,
+    solve_fuel_optimal,
+)
+from service.guidance.problem import Array
+from sim_vehicle.disturbance import DisturbanceSample
+from sim_vehicle.dynamics import TruthState, propagate
+from sim_vehicle.outcome import Outcome, Trajectory, evaluate
+from sim_vehicle.scenario import InitialState, Scenario, load_scenario
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    cases: tuple[int, ...] | None = None
+    scenario_path: Path | None = None
+    json_path: str | None = None
+    nodes: int | None = None
+    """SOCP intervals; default one per control sample (tf / dt), which makes re-simulation exact."""
+    iterations: int = DEFAULT_ITERATIONS
+    lower_bound: bool = False
+    quiet: bool = False
+
+
+def solve_reference(
+    scenario: Scenario,
+    initial: InitialState,
+    *,
+    nodes: int | None = None,
+    iterations: int = DEFAULT_ITERATIONS,
+    lower_bound: bool = False,
+    socp: FuelOptimalSocp | None = None,
+) -> FuelOptimalResult:
+    """The fuel-optimal descent from ``initial`` under ``scenario``'s vehicle and mission."""
+    n = scenario.mission.steps if nodes is None else nodes
+    return solve_fuel_optimal(
+        guidance_problem(scenario.vehicle, scenario.mission),
+        np.array([initial.rx_m, initial.rz_m]),
+        np.array([initial.vx_m_s, initial.vz_m_s]),
+        scenario.vehicle.wet_mass_kg,
+        nodes=n,
+        iterations=iterations,
+        lower_bound=lower_bound,
+        socp=socp,
+    )
+
+
+def thrust_per_sample(result: FuelOptimalResult, dt_s: float, steps: int) -> Array:
+    """The node thrusts (piecewise constant) averaged over each control sample of ``dt_s``.
+
+    With one node per sample this is the node thrust itself.
+    """
+    t_nodes = result.t_s - result.t_s[0]
+    impulse = np.vstack([np.zeros(2), np.cumsum(result.thrust_n * np.diff(t_nodes)[:, None], 0)])
+    t_samples = np.arange(steps + 1) * dt_s
+    cumulative = np.column_stack([np.interp(t_samples, t_nodes, impulse[:, i]) for i in (0, 1)])
+    return np.asarray(np.diff(cumulative, axis=0) / dt_s, dtype=float)
+
+
+def resimulate(result: FuelOptimalResult, scenario: Scenario, initial: InitialState) -> Outcome:
+    """Fly the open-loop thrust through the truth dynamics with the disturbance off; score it."""
+    vehicle, mission = scenario.vehicle, scenario.mission
+    forces = thrust_per_sample(result, mission.dt_s, mission.steps)
+    calm = DisturbanceSample(scenario.disturbance.off, np.zeros(2))
+    state = TruthState(
+        0.0,
+        np.array([initial.rx_m, initial.rz_m]),
+        np.array([initial.vx_m_s, initial.vz_m_s]),
+        vehicle.wet_mass_kg,
+    )
+    rows = [state]
+    for k, force in enumerate(forces):
+        state = propagate(state, force, vehicle, mission, calm)
+        state = TruthState((k + 1) * mission.dt_s, state.r_m, state.v_m_s, state.mass_kg)
+        rows.append(state)
+    trajectory = Trajectory(
+        t_s=np.array([s.t_s for s in rows]),
+        r_m=np.array([s.r_m for s in rows]),
+        v_m_s=np.array([s.v_m_s for s in rows]),
+        mass_kg=np.array([s.mass_kg for s in rows]),
+        force_n=forces,
+    )
+    return evaluate(trajectory, vehicle, mission)
+
+
+def _finite(value: float | None) -> float | None:
+    return None if value is None or not math.isfinite(value) else float(value)
+
+
+def make_reference_record(
+    case_id: int,
+    ic_index: int,
+    initial: InitialState,
+    result: FuelOptimalResult,
+    check: Outcome | None,
+    wall_s: float,
+) -> Record:
+    """One JSON-safe record per IC (NaN becomes null)."""
+    record: dict[str, Any] = {
+        "case": case_id,
+        "ic": ic_index,
+        "rx0_m": initial.rx_m,
+        "rz0_m": initial.rz_m,
+        "vx0_m_s": initial.vx_m_s,
+        "vz0_m_s": initial.vz_m_s,
+        "status": result.status,
+        "fuel_kg": _finite(result.fuel_kg),
+        "lower_bound_kg": _finite(result.lower_bound_kg),
+        "solve_s": result.solve_s,
+        "wall_s": wall_s,
+        "nodes": result.nodes,
+        "iterations": result.iterations,
+        "fuel_history_kg": [float(f) for f in result.fuel_history_kg],
+        "slack_max_m_s2": _finite(result.slack_max_m_s2),
+        "resim_landed": None,
+        "resim_miss_m": None,
+        "resim_speed_m_s": None,
+        "resim_min_cone_margin_m": None,
+    }
+    if check is not None:
+        record.update(
+            resim_landed=check.landed,
+            resim_miss_m=check.miss_m,
+            resim_speed_m_s=check.touchdown_speed_m_s,
+            resim_min_cone_margin_m=check.min_glide_slope_margin_m,
+        )
+    return record
+
+
+def _cell(value: Any, fmt: str) -> str:
+    return "-" if value is None else format(value, fmt)
+
+
+def format_reference_table(case_id: int, name: str, records: Sequence[Record]) -> str:
+    head = (
+        f"{'ic':>3} {'rx0':>7} {'rz0':>7} {'vx0':>6} {'status':>10} {'fuel_kg':>9} "
+        f"{'lb_kg':>9} {'solve_s':>8} {'resim_miss_m':>12} {'resim_|v|':>9} {'cone_min_m':>10}"
+    )
+    lines = [f"case {case_id}: {name}  (fuel-optimal reference, {records[0]['nodes']} nodes)", head]
+    for r in records:
+        lines.append(
+            f"{r['ic']:>3} {r['rx0_m']:>7.0f} {r['rz0_m']:>7.0f} {r['vx0_m_s']:>6.0f} "
+            f"{r['status'][:10]:>10} {_cell(r['fuel_kg'], '9.1f')} "
+            f"{_cell(r['lower_bound_kg'], '9.1f')} {r['solve_s']:>8.3f} "
+            f"{_cell(r['resim_miss_m'], '12.4f')} {_cell(r['resim_speed_m_s'], '9.4f')} "
+            f"{_cell(r['resim_min_cone_margin_m'], '10.2f')}"
+        )
+    fuels = [r["fuel_kg"] for r in records if r["fuel_kg"] is not None]
+    solved = len(fuels)
+    span = f"{min(fuels):.1f}-{max(fuels):.1f} kg" if fuels else "-"
+    misses = [r["resim_miss_m"] for r in records if r["resim_miss_m"] is not None]
+    worst = f"{max(misses):.4f} m" if misses else "-"
+    lines.append(f"solved {solved}/{len(records)}, fuel {span}, max open-loop miss {worst}")
+    return "\n".join(lines)
+
+
+def run_reference(
+    config: ReferenceConfig, scenario: Scenario, progress: TextIO | None = None
+) -> list[tuple[int, str, list[Record]]]:
+    """Solve every IC of the selected cases; returns (case id, case name, records) per case."""
+    nodes = scenario.mission.steps if config.nodes is None else config.nodes
+    socp = FuelOptimalSocp(nodes)
+    ids = config.cases or tuple(c.id for c in scenario.cases)
+    total = sum(len(scenario.case(i).initial_states) for i in ids)
+    done = 0
+    out = []
+    for case_id in ids:
+        case = scenario.case(case_id)
+        records = []
+        for i, ic in enumerate(case.initial_states):
+            start = time.perf_counter()
+            result = solve_reference(
+                scenario,
+                ic,
+                nodes=nodes,
+                iterations=config.iterations,
+                lower_bound=config.lower_bound,
+                socp=socp,
+            )
+            wall = time.perf_counter() - start
+            check = resimulate(result, scenario, ic) if result.solved else None
+            records.append(make_reference_record(case_id, i, ic, result, check, wall))
+            done += 1
+            if progress is not None:
+                progress.write(f"\rreference: {done}/{total} SOCP descents")
+                progress.flush()
+        out.append((case_id, case.name, records))
+    if progress is not None:
+        progress.write("\n")
+    return out
+
+
+def run(config: ReferenceConfig) -> int:
+    """Solve, print one table per case and write JSON. Returns the process exit code."""
+    scenario = load_scenario(config.scenario_path)
+    json_to_stdout = config.json_path == "-"
+    table_out = sys.stderr if json_to_stdout else sys.stdout
+    runs = run_reference(config, scenario, None if config.quiet else sys.stderr)
+    for case_id, name, records in runs:
+        print(format_reference_table(case_id, name, records), file=table_out)
+        print(file=table_out)
+    if config.json_path is not None:
+        text = json.dumps([r for _, _, records in runs for r in records], indent=1)
+        if json_to_stdout:
+            sys.stdout.write(text + "\n")
+        else:
+            Path(config.json_path).write_text(text + "\n")
+    return 0

@@ -1,0 +1,324 @@
+"""Receding-horizon fuel-optimal guidance: re-solve the convexified SOCP from the measured state.
+
+Every ``replan_period_s`` (1 Hz) the law solves the problem of
+:mod:`service.guidance.fuel_optimal` from the measured position, velocity and mass over the
+remaining time-to-go, with a fixed node count over the shrinking horizon: the node interval
+t_go/N enters as Parameter values only, so one compiled problem serves every re-plan. Between
+re-plans it flies the plan: the planned thrust acceleration of the current node times the
+measured mass, clipped to the box. Only flight-computer knowledge enters: measured state, mass
+and time, the known gravity and the announced limits.
+
+What differs from the reference problem, and why (each a parameter; measured on the paper's 60
+ICs with the disturbance on, seeds 0-3):
+
+* **Vertical headroom.** The fuel-optimal descent ends in a burn with F_z saturated for the
+  last ~12 s, so a re-plan has no authority left against a downward disturbance. Over the last
+  ``fz_headroom_window_s`` of the horizon the plan's F_z limit is lowered by ``fz_headroom``;
+  the remaining authority is still available, at ``headroom_penalty_kg_per_m_s`` of
+  fuel-equivalent per m/s it provides (a soft limit), so a re-plan that needs it uses it
+  rather than failing. With 10 %, 60/60 land on seeds 0-3 (miss <= 0.012 m); with 5 %, 60/60
+  on seed 0 but misses up to 0.15 m and cone margins down to -0.26 m; with none, 0/60.
+* **Soft terminal condition.** r(tf) = r* and v(tf) = 0 become L1 penalties of
+  ``miss_penalty_kg_per_m`` (per metre) and ``miss_penalty_kg_per_m_s`` (per m/s) of fuel;
+  an exact penalty: if the target is reachable it is reached, and if not the re-plan returns a
+  best effort instead of "infeasible".
+* **Box at the planned mass** (``box_model = "fixed-mass"``): |u_i| <= F_i,max / m_ref with
+  m_ref from the previous plan. With the tangent (``"tangent"``) and a hard limit, a nearly
+  infeasible re-plan inflates sigma above ||u||, burning fictitious fuel so the lighter
+  modelled vehicle gains thrust acceleration, and commands F_x bursts it has no use for
+  (measured: a 2 MN burst at t_go = 3 s, +120 kg on case 1 IC 14). The fixed-mass box leaves
+  sigma no such use; with the soft headroom both models land every IC at nearly equal fuel.
+* **Cone margin.** The glide slope is tightened by ``cone_margin_m``, tapering linearly to zero
+  over the last ``cone_margin_taper_s`` of the horizon (the cone's apex is the target). Without
+  it the disturbance pushes one descent (seed 0) 0.50 m outside the cone between re-plans.
+* **Disturbance estimate** (``estimate_disturbance``, off by default): successive velocities
+  and the law's own commands give d_hat (:mod:`service.guidance.estimation`), low-pass
+  filtered over ``disturbance_filter_s`` and fed into the plan as a known acceleration
+  fading over ``disturbance_lookahead_s``. It lands 60/60 too (seeds 0-3) but costs fuel (mean
+  fuel ratio 1.0046 against 1.0024 without, worst 1.0105 against 1.0075): re-planning at 1 Hz
+  absorbs the disturbance on its own.
+
+Terminal phase: below t_go = ``terminal_s`` (2 s) the re-plans become short and ill-conditioned
+(node interval 40 ms, the tail burn at its limit), so the law stops re-planning and flies
+ZEM/ZEV, a = 6 ZEM/T^2 - 2 ZEV/T with gravity (and d_hat if estimated) folded in, box-clipped.
+
+Failures: a re-plan that fails (infeasible, solver error, any exception) keeps the previous
+plan while it covers the current time; with no usable plan the law flies box-clipped ZEM/ZEV.
+A non-finite observation holds the last command. ``step`` never raises, and its command always
+lies inside the box. ``StepInfo.extra`` gives the mode (``plan``, ``previous-plan``,
+``terminal``, ``zemzev-fallback``, ``rejected-input``), whether this step re-planned, the
+solver status, the counts of re-plans and failures, and ``solve_s``, the solver's own reported
+time (a diagnostic; everything else is deterministic given the inputs).
+
+Compiled problems are cached per process and node count (:func:`fuel_optimal.solve_shared`),
+behind a lock; the law object itself stays a frozen dataclass and its state is explicit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+
+from service.guidance.estimation import estimate_disturbance
+from service.guidance.fuel_optimal import (
+    PlanInputs,
+    PlanSolution,
+    fixed_mass_box,
+    initial_log_mass_guess,
+    solve_shared,
+    tangent_box,
+)
+from service.guidance.problem import Array, GuidanceProblem, Observation, StepInfo
+from service.guidance.zemzev import zero_effort_errors
+
+
+@dataclass(frozen=True)
+class ConvexPlan:
+    """A solved plan: node k at t0 + k h; ``log_mass`` is ln(m) (absolute) at the nodes."""
+
+    t0_s: float
+    interval_s: float
+    r_m: Array
+    v_m_s: Array
+    u_m_s2: Array
+    accel_m_s2: Array
+    log_mass: Array
+
+    @property
+    def end_s(self) -> float:
+        return self.t0_s + self.interval_s * len(self.u_m_s2)
+
+
+@dataclass(frozen=True)
+class ConvexState:
+    plan: ConvexPlan | None = None
+    attempted_at_s: float | None = None
+    previous: Observation | None = None
+    last_force_n: Array = field(default_factory=lambda: np.zeros(2))
+    disturbance_m_s2: Array = field(default_factory=lambda: np.zeros(2))
+    replans: int = 0
+    failures: int = 0
+    last_status: str = "none"
+
+
+@dataclass(frozen=True)
+class Convex:
+    """Receding-horizon fuel-optimal guidance; the module docstring explains each parameter.
+
+    Defaults: 50 nodes, re-plan at 1 Hz, ZEM/ZEV below t_go = 2 s, 3 linearisations on the
+    first plan and one (about the previous plan's mass) per re-plan after, 1 m cone margin
+    tapering over 5 s, 10 % F_z headroom over the last 10 s, miss penalties 1000 kg per m and
+    per m/s.
+    """
+
+    name: ClassVar[str] = "convex"
+    nodes: int = 50
+    replan_period_s: float = 1.0
+    terminal_s: float = 2.0
+    first_iterations: int = 3
+    cone_margin_m: float = 1.0
+    cone_margin_taper_s: float = 5.0
+    fz_headroom: float = 0.1
+    fz_headroom_window_s: float = 10.0
+    estimate_disturbance: bool = False
+    disturbance_filter_s: float = 1.0
+    disturbance_lookahead_s: float = 3.0
+    box_model: Literal["fixed-mass", "tangent"] = "fixed-mass"
+    headroom_penalty_kg_per_m_s: float = 100.0
+    miss_penalty_kg_per_m: float = 1000.0
+    miss_penalty_kg_per_m_s: float = 1000.0
+    t_go_floor_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.nodes < 2:
+            raise ValueError(f"nodes must be >= 2, got {self.nodes}")
+        if self.replan_period_s <= 0:
+            raise ValueError("replan_period_s must be > 0")
+        if not 0.0 <= self.fz_headroom < 1.0:
+            raise ValueError("fz_headroom must lie in [0, 1)")
+        if self.first_iterations < 1:
+            raise ValueError("first_iterations must be >= 1")
+
+    def reset(self, problem: GuidanceProblem, observation: Observation) -> ConvexState:
+        return ConvexState()
+
+    # ------------------------------------------------------------------ planning
+    def _inputs(
+        self,
+        problem: GuidanceProblem,
+        obs: Observation,
+        t_go: float,
+        z_ref: Array,
+        disturbance: Array,
+    ) -> PlanInputs:
+        n = self.nodes
+        h = t_go / n
+        node_t_go = t_go - h * np.arange(1, n + 1)
+        taper = np.clip(node_t_go / max(self.cone_margin_taper_s, 1e-9), 0.0, 1.0)
+        margin = self.cone_margin_m * taper
+        interval_t_go = t_go - h * np.arange(n)
+        derate = np.where(interval_t_go <= self.fz_headroom_window_s, self.fz_headroom, 0.0)
+        limits = np.vstack([np.full(n, problem.fx_max_n), problem.fz_max_n * (1.0 - derate)])
+        mass_ref = obs.mass_kg * np.exp(z_ref[:-1])
+        if self.box_model == "tangent":
+            a, b = tangent_box(limits, obs.mass_kg, z_ref[:-1])
+        else:
+            a, b = fixed_mass_box(limits, mass_ref)
+        headroom = problem.fz_max_n * derate / mass_ref
+        z_floor = math.log(problem.dry_mass_kg / obs.mass_kg) if obs.mass_kg > 0 else 0.0
+        start = h * np.arange(n)
+        fade = np.exp(-start / max(self.disturbance_lookahead_s, 1e-9))
+        accel = disturbance[None, :] * fade[:, None]
+        return PlanInputs(
+            obs.r_m,
+            obs.v_m_s,
+            obs.mass_kg,
+            h,
+            a,
+            b,
+            np.full(n + 1, z_floor),
+            margin,
+            accel_m_s2=accel,
+            miss_penalty_kg_per_m=self.miss_penalty_kg_per_m,
+            miss_penalty_kg_per_m_s=self.miss_penalty_kg_per_m_s,
+            headroom_z_m_s2=headroom,
+            headroom_penalty_kg_per_m_s=self.headroom_penalty_kg_per_m_s,
+        )
+
+    def _solve(
+        self,
+        problem: GuidanceProblem,
+        obs: Observation,
+        t_go: float,
+        previous: ConvexPlan | None,
+        disturbance: Array,
+    ) -> tuple[ConvexPlan | None, str, float]:
+        n = self.nodes
+        node_t = obs.t_s + np.linspace(0.0, t_go, n + 1)
+        if previous is not None:
+            z_ref = np.interp(
+                node_t, previous.t0_s + previous.interval_s * np.arange(n + 1), previous.log_mass
+            ) - math.log(obs.mass_kg)
+            iterations = 1
+        else:
+            z_ref = initial_log_mass_guess(n)
+            iterations = self.first_iterations
+        solved: PlanSolution | None = None
+        status, solve_s = "none", 0.0
+        inputs = self._inputs(problem, obs, t_go, z_ref, disturbance)
+        for _ in range(iterations):
+            sol = solve_shared(n, problem, inputs, soft=True)
+            status, solve_s = sol.status, solve_s + sol.solve_s
+            if not sol.solved:
+                break
+            solved = sol
+            inputs = self._inputs(problem, obs, t_go, sol.z, disturbance)
+        if solved is None or not np.all(np.isfinite(solved.u_m_s2)):
+            return None, status, solve_s
+        plan = ConvexPlan(
+            t0_s=obs.t_s,
+            interval_s=t_go / n,
+            r_m=solved.r_m,
+            v_m_s=solved.v_m_s,
+            u_m_s2=solved.u_m_s2,
+            accel_m_s2=np.asarray(inputs.accel_m_s2, dtype=float),
+            log_mass=solved.z + math.log(obs.mass_kg),
+        )
+        return plan, status, solve_s
+
+    # ------------------------------------------------------------------ commands
+    @staticmethod
+    def _track(plan: ConvexPlan, obs: Observation) -> Array:
+        """The planned thrust acceleration of the node that contains the current time."""
+        n = len(plan.u_m_s2)
+        k = int(min(max(math.floor((obs.t_s - plan.t0_s) / plan.interval_s), 0), n - 1))
+        return np.asarray(plan.u_m_s2[k], dtype=float)
+
+    def _zemzev(self, obs: Observation, problem: GuidanceProblem, disturbance: Array) -> Array:
+        t_go = max(problem.tf_s - obs.t_s, self.t_go_floor_s)
+        zem, zev = zero_effort_errors(obs, problem, t_go)
+        zem = zem - 0.5 * disturbance * t_go**2
+        zev = zev - disturbance * t_go
+        return np.asarray(6.0 * zem / t_go**2 - 2.0 * zev / t_go, dtype=float)
+
+    def step(
+        self, state: ConvexState, observation: Observation, problem: GuidanceProblem
+    ) -> tuple[ConvexState, Array, StepInfo]:
+        obs = observation
+        fmax = problem.thrust_max_n
+        finite = (
+            math.isfinite(obs.t_s)
+            and math.isfinite(obs.mass_kg)
+            and obs.mass_kg > 0
+            and bool(np.all(np.isfinite(obs.r_m)))
+            and bool(np.all(np.isfinite(obs.v_m_s)))
+        )
+        if not finite:
+            held = np.clip(np.nan_to_num(state.last_force_n), -fmax, fmax)
+            return state, held, StepInfo(extra={"mode": "rejected-input", **_counts(state)})
+
+        disturbance = state.disturbance_m_s2
+        if self.estimate_disturbance and state.previous is not None:
+            dt = obs.t_s - state.previous.t_s
+            if dt > 0:
+                sample = estimate_disturbance(state.previous, obs, state.last_force_n, problem)
+                if np.all(np.isfinite(sample)):
+                    gain = 1.0 - math.exp(-dt / max(self.disturbance_filter_s, 1e-9))
+                    disturbance = disturbance + gain * (sample - disturbance)
+
+        t_go = problem.tf_s - obs.t_s
+        plan, status = state.plan, state.last_status
+        replans, failures = state.replans, state.failures
+        attempted = state.attempted_at_s
+        replanned = False
+        extra: dict[str, Any] = {}
+        if t_go <= self.terminal_s:
+            mode = "terminal"
+            accel = self._zemzev(obs, problem, disturbance)
+        else:
+            due = (
+                attempted is None
+                or obs.t_s - attempted >= self.replan_period_s - 1e-9
+                or obs.t_s < attempted
+            )
+            if due:
+                attempted = obs.t_s
+                try:
+                    new_plan, status, solve_s = self._solve(problem, obs, t_go, plan, disturbance)
+                except Exception as err:  # the law must never raise: report and fall back
+                    new_plan, status, solve_s = None, f"error: {type(err).__name__}: {err}", 0.0
+                replanned = True
+                if new_plan is not None:
+                    plan = new_plan
+                    replans += 1
+                else:
+                    failures += 1
+                extra["solve_s"] = solve_s
+            if plan is not None and plan.t0_s <= obs.t_s < plan.end_s:
+                mode = "plan" if plan.t0_s == attempted else "previous-plan"
+                accel = self._track(plan, obs)
+            else:
+                mode = "zemzev-fallback"
+                accel = self._zemzev(obs, problem, disturbance)
+        force = np.clip(obs.mass_kg * accel, -fmax, fmax)
+        if not np.all(np.isfinite(force)):
+            force = np.zeros(2)
+        new_state = ConvexState(
+            plan=plan,
+            attempted_at_s=attempted,
+            previous=obs,
+            last_force_n=force,
+            disturbance_m_s2=disturbance,
+            replans=replans,
+            failures=failures,
+            last_status=status,
+        )
+        extra.update(mode=mode, replanned=replanned, status=status, **_counts(new_state))
+        return new_state, force, StepInfo(disturbance_estimate_m_s2=disturbance, extra=extra)
+
+
+def _counts(state: ConvexState) -> dict[str, int]:
+    return {"replans": state.replans, "failures": state.failures}
