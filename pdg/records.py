@@ -53,7 +53,7 @@ def format_case_table(case_id: int, name: str, records: Sequence[Record]) -> str
     head = (
         f"{'ic':>3} {'rx0':>7} {'rz0':>7} {'vx0':>6} {'landed':>6} {'crash':>5} "
         f"{'miss_m':>9} {'|v|_m_s':>8} {'fuel_kg':>8} {'cone_min_m':>10} {'Fx_sat_s':>8} "
-        f"{'Fz_sat_s':>8}"
+        f"{'Fz_sat_s':>8}" + (f" {'fuel/opt':>8}" if "fuel_ratio" in records[0] else "")
     )
     lines = [f"case {case_id}: {name}  (law {records[0]['law']}, seed {records[0]['seed']})", head]
     for r in records:
@@ -63,6 +63,7 @@ def format_case_table(case_id: int, name: str, records: Sequence[Record]) -> str
             f"{r['miss_m']:>9.4f} {r['touchdown_speed_m_s']:>8.3f} {r['fuel_kg']:>8.0f} "
             f"{r['min_glide_slope_margin_m']:>10.1f} {r['fx_saturated_s']:>8.1f} "
             f"{r['fz_saturated_s']:>8.1f}"
+            + (f" {r['fuel_ratio']:>8.3f}" if "fuel_ratio" in r else "")
         )
     s = case_summary(records)
     lines.append(

@@ -25,6 +25,7 @@ class SimulateConfig:
     json_path: str | None = None
     plots_dir: Path | None = None
     quiet: bool = False
+    fuel_ratio: bool = False
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,12 @@ def run(config: SimulateConfig) -> int:
     json_to_stdout = config.json_path == "-"
     table_out = sys.stderr if json_to_stdout else sys.stdout
     runs = run_cases(config, scenario, None if config.quiet else sys.stderr)
+    if config.fuel_ratio:
+        from pdg.compare import add_fuel_ratio, reference_fuels
+
+        fuels = reference_fuels(scenario, [cr.case_id for cr in runs])
+        for cr in runs:
+            add_fuel_ratio(cr.records, fuels)
     for cr in runs:
         print(format_case_table(cr.case_id, cr.name, cr.records), file=table_out)
         print(file=table_out)

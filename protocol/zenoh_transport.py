@@ -123,7 +123,8 @@ class _MatchWatch:
     def __init__(self, publisher: Any) -> None:
         self.event = threading.Event()
         self.listener = publisher.declare_matching_listener(self._on_status)
-        if publisher.matching_status:
+        status: Any = publisher.matching_status  # a MatchingStatus object (the stub says bool)
+        if status.matching:
             self.event.set()
 
     def _on_status(self, status: Any) -> None:

@@ -1,0 +1,33 @@
+# One image for both roles of the deployed topology (see compose.yaml):
+#   docker run IMAGE service --zenoh-config /etc/pdg/zenoh-guidance.json5
+#   docker run IMAGE vehicle --case 2 --zenoh-config /etc/pdg/zenoh-vehicle.json5 --out /out
+# Build from the repository root (the context must hold pyproject.toml):
+#   docker build -f docker/Dockerfile -t pdg .
+# docker/Dockerfile.dockerignore keeps the local venv, caches and outputs out of the context.
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1
+
+WORKDIR /src
+# Only what the package needs: metadata first, then the four packages.
+COPY pyproject.toml README.md ./
+COPY pdg ./pdg
+COPY protocol ./protocol
+COPY service ./service
+COPY sim_vehicle ./sim_vehicle
+RUN pip install . \
+    && rm -rf /src/build /src/*.egg-info
+
+# Run unprivileged; /out is where `pdg vehicle --out /out` writes its summaries and tlogs.
+RUN useradd --create-home --uid 10001 pdg \
+    && mkdir -p /out /etc/pdg \
+    && chown pdg:pdg /out
+USER pdg
+WORKDIR /home/pdg
+VOLUME ["/out"]
+
+ENTRYPOINT ["pdg"]
+CMD ["--help"]
