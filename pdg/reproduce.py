@@ -16,10 +16,11 @@ from pdg.plots import write_case_figures
 from pdg.records import case_summary
 from pdg.simulate import CaseRun, SimulateConfig, run_cases
 from sim_vehicle.outcome import SATURATION_FRACTION
-from sim_vehicle.scenario import load_scenario
+from sim_vehicle.scenario import Scenario, load_scenario
 
 LAWS = ("paper-critic", "critic", "critic-cone", "zemzev")
 EXTRA_SEEDS = (1, 2, 3, 4)
+SEED_LAWS = ("critic", "critic-cone")
 CLAIMED_SATURATION_S = {1: 4.5, 2: 3.1, 3: 3.7}
 CLAIMED_MAX_FUEL_KG = {1: 4356.0, 2: 5857.0, 3: 6693.0}
 CLAIMED_WEIGHT_CONVERGENCE_S = 13.0
@@ -73,6 +74,29 @@ def _law_rows(law: str, runs: list[CaseRun], limits: np.ndarray) -> list[str]:
     return rows
 
 
+def _seed_table(law: str, scenario: Scenario, seeds: tuple[int, ...]) -> list[str]:
+    lines = [
+        "",
+        f"## `{law}` over more seeds",
+        "",
+        "| seed | precise | landed | crashed | max miss [m] | max speed_f [m/s] | cone violations "
+        "| min cone margin [m] | box violations | fuel [kg] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for seed in seeds:
+        runs = run_cases(SimulateConfig(law=law, seed=seed), scenario, sys.stderr)
+        records = [r for cr in runs for r in cr.records]
+        s = case_summary(records)
+        box = sum(r["box_violated"] for r in records)
+        lines.append(
+            f"| {seed} | {s['precise']}/{s['n']} | {s['landed']}/{s['n']} | {s['crashed']} "
+            f"| {s['max_miss_m']:.3g} | {s['max_speed_m_s']:.3g} | {s['cone_violations']} "
+            f"| {s['min_cone_margin_m']:.2f} | {box} "
+            f"| {s['fuel_min_kg']:.0f}-{s['fuel_max_kg']:.0f} |"
+        )
+    return lines
+
+
 def run(config: ReproduceConfig) -> int:
     scenario = load_scenario()
     limits = np.array([scenario.vehicle.fx_max_n, scenario.vehicle.fz_max_n])
@@ -112,24 +136,8 @@ def run(config: ReproduceConfig) -> int:
             write_case_figures(
                 cr.case_id, cr.name, law, [r.trajectory for r in cr.results], scenario, fig_dir
             )
-    lines += [
-        "",
-        "## `critic` over more seeds",
-        "",
-        "| seed | precise | landed | crashed | max miss [m] | max speed_f [m/s] | cone violations "
-        "| box violations | fuel [kg] |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for seed in (config.seed, *EXTRA_SEEDS):
-        runs = run_cases(SimulateConfig(law="critic", seed=seed), scenario, sys.stderr)
-        records = [r for cr in runs for r in cr.records]
-        s = case_summary(records)
-        box = sum(r["box_violated"] for r in records)
-        lines.append(
-            f"| {seed} | {s['precise']}/{s['n']} | {s['landed']}/{s['n']} | {s['crashed']} "
-            f"| {s['max_miss_m']:.3g} | {s['max_speed_m_s']:.3g} | {s['cone_violations']} "
-            f"| {box} | {s['fuel_min_kg']:.0f}-{s['fuel_max_kg']:.0f} |"
-        )
+    for law in SEED_LAWS:
+        lines += _seed_table(law, scenario, (config.seed, *EXTRA_SEEDS))
     runs = run_cases(SimulateConfig(law="zemzev", disturbance=False), scenario, sys.stderr)
     records = [r for cr in runs for r in cr.records]
     lines += [

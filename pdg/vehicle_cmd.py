@@ -23,6 +23,7 @@ from protocol.link import MavlinkLink
 from protocol.zenoh_transport import open_session
 from service.guidance import DEFAULT_LAW
 from sim_vehicle.failsafe import FailsafeConfig
+from sim_vehicle.ground import GroundStation, ground_params
 from sim_vehicle.runtime import VehicleConfig, VehicleRuntime, write_summary
 from sim_vehicle.scenario import Scenario, load_scenario
 from sim_vehicle.tlog import TlogWriter
@@ -47,10 +48,30 @@ class VehicleRunConfig:
     out_dir: Path = Path("out")
     disturbance: bool = True
     link: LinkOptions = field(default_factory=LinkOptions)
+    gcs_udp: tuple[str, int] | None = None  # ground tools: vehicle ic streams to port + ic
 
 
 def vehicle_name(prefix: str, case_id: int, ic: int) -> str:
     return f"{prefix}-c{case_id}-{ic:02d}"
+
+
+def ground_station(
+    config: VehicleRunConfig, scenario: Scenario, ic: int, system_id: int
+) -> contextlib.AbstractContextManager[GroundStation | None]:
+    """Vehicle ``ic``'s ground-tool endpoint, streaming to ``gcs_udp`` port + ``ic``; or none."""
+    if config.gcs_udp is None:
+        return contextlib.nullcontext()
+    host, port = config.gcs_udp
+    if not 0 < port + ic <= 65535:
+        raise ValueError(f"--gcs-udp port {port} + ic {ic} is not a UDP port")
+    if host == "::1":
+        bind = ("::1", 0)
+    elif host == "localhost" or host.startswith("127."):
+        bind = ("127.0.0.1", 0)
+    else:  # a GCS on another machine: listen on every interface for its requests
+        bind = ("0.0.0.0", 0)
+    params = ground_params(system_id, config.hold_s, scenario)
+    return GroundStation(system_id, bind, (host, port + ic), params=params)
 
 
 def fly_one(
@@ -81,10 +102,15 @@ def fly_one(
     with (
         TlogWriter(config.out_dir / f"{name}.tlog") as tlog,
         vehicle_transport(config.link, name, session) as transport,
+        ground_station(config, scenario, ic, system_id) as ground,
     ):
         link = MavlinkLink(transport, vehicle_codec(config.link, system_id), tlog.write)
-        runtime = VehicleRuntime(vc, scenario, initial, link, rng, after_sample=tlog.flush)
+        runtime = VehicleRuntime(
+            vc, scenario, initial, link, rng, after_sample=tlog.flush, ground=ground
+        )
         summary = runtime.run(stop)
+    if ground is not None:
+        summary["ground"] = ground.counters.as_dict()
     summary.update(
         law=config.law_label,
         rx0_m=initial.rx_m,

@@ -73,6 +73,8 @@ class GroundHook(Protocol):
 
     def on_sample(self, state: VehicleState, mode: str) -> None: ...
 
+    def poll(self) -> None: ...
+
 
 @dataclass
 class Counters:
@@ -229,6 +231,8 @@ class VehicleRuntime:
                     f"no MISSION_START within {self.config.start_timeout_s} s: is the service up?"
                 )
             self._announce()
+            if self._ground is not None:
+                self._ground.poll()
             self._drain(min(self._clock() + 1.0, deadline), lambda: self._started)
 
     def _descend(self, stop: threading.Event) -> None:

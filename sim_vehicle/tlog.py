@@ -22,7 +22,7 @@ class TlogWriter:
 
     def write(self, frame: bytes, wall_time_s: float | None = None) -> None:
         stamp = time.time() if wall_time_s is None else wall_time_s
-        self._file.write(struct.pack(">Q", int(stamp * 1e6)) + frame)
+        self._file.write(struct.pack(">Q", round(stamp * 1e6)) + frame)
 
     def flush(self) -> None:
         self._file.flush()

@@ -1,0 +1,543 @@
+"""The ground-tool endpoint on loopback: real clients (MAVSDK, MAVProxy) read the vehicle's
+position and parameters, and a client made of our own codec checks each answer.
+
+The real clients run as subprocesses, each with a timeout, killed in ``finally``; the station
+is fed synthetic samples from a thread, the way the vehicle runtime feeds it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.metadata
+import importlib.util
+import json
+import math
+import os
+import queue
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from pdg.cli import build_parser
+from pdg.links import LinkOptions
+from pdg.vehicle_cmd import VehicleRunConfig, fly_all, ground_station
+from protocol.codec import Codec, CommandAck, Decoded, Other, PositionPart
+from protocol.dialect.generated import pdg as mav
+from protocol.messages import VehicleState
+from sim_vehicle.ground import GroundStation
+from sim_vehicle.scenario import load_scenario
+
+SYSTEM_ID = 7
+PARAMS = {"PDG_SYSID": 7.0, "PDG_HOLD_S": 0.5, "PDG_FZ_MAX_N": 500000.0}
+STATE = VehicleState(0.0, np.array([123.0, 456.0]), np.array([1.5, -2.5]), 1900.0, 300.0)
+"""north = 123 m, down = -456 m (456 m up), moving north 1.5 m/s and down 2.5 m/s."""
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextmanager
+def fed(station: GroundStation, period_s: float = 0.1) -> Iterator[None]:
+    """Feed ``station`` a sample every ``period_s`` from a thread, as the runtime does."""
+    stop = threading.Event()
+
+    def feed() -> None:
+        k = 0
+        while not stop.is_set():
+            station.on_sample(replace(STATE, time_s=0.1 * k), "guided")
+            k += 1
+            stop.wait(period_s)
+
+    thread = threading.Thread(target=feed, name="feed", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+
+
+def _installed(module: str, distribution: str, major: int) -> str | None:
+    """Why the client cannot run here, or None when it can."""
+    if importlib.util.find_spec(module) is None:
+        return f"{distribution} is not installed (CI installs it)"
+    version = importlib.metadata.version(distribution)
+    if int(version.split(".")[0]) < major:
+        return f"{distribution} {version} is older than {major}"
+    return None
+
+
+# --- MAVSDK (the native binding, mavsdk >= 4: no mavsdk_server process) ------------------------
+
+MAVSDK_CLIENT = """
+import json, math, sys, time
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.param import Param
+from mavsdk.plugins.telemetry import Telemetry
+
+port = int(sys.argv[1])
+sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+out = {}
+try:
+    out["connection"] = str(sdk.add_any_connection(f"udpin://127.0.0.1:{port}"))
+    system = sdk.first_autopilot(10.0)
+    out["system_id"] = None if system is None else system.get_system_id()
+    if system is not None:
+        telemetry = Telemetry(system)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            pv = telemetry.position_velocity_ned()
+            if math.isfinite(pv.position.north_m):
+                break
+            time.sleep(0.05)
+        out["position"] = [pv.position.north_m, pv.position.east_m, pv.position.down_m]
+        out["velocity"] = [pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s]
+        param = Param(system)
+        out["hold_s"] = param.get_param_float("PDG_HOLD_S")
+        out["all"] = {p.name: p.value for p in param.get_all_params().float_params}
+        try:
+            param.set_param_float("PDG_HOLD_S", 2.0)
+            out["set"] = "accepted"
+        except Exception as err:
+            out["set"] = str(err)
+        param.destroy()
+        telemetry.destroy()
+finally:
+    sdk.destroy()
+print("RESULT " + json.dumps(out), flush=True)
+"""
+
+
+@pytest.mark.timeout(60)
+def test_mavsdk_reads_position_and_parameters() -> None:
+    why = _installed("mavsdk", "mavsdk", 4)
+    if why is not None:
+        pytest.skip(why)
+    port = free_udp_port()
+    with (
+        GroundStation(SYSTEM_ID, remote=("127.0.0.1", port), params=PARAMS) as station,
+        fed(station),
+    ):
+        done = subprocess.run(
+            [sys.executable, "-c", MAVSDK_CLIENT, str(port)],
+            capture_output=True,
+            text=True,
+            timeout=45,
+        )
+    lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert lines, done.stdout + done.stderr
+    result = json.loads(lines[-1].removeprefix("RESULT "))
+    assert result["system_id"] == SYSTEM_ID
+    assert result["position"] == pytest.approx([123.0, 0.0, -456.0])
+    assert result["velocity"] == pytest.approx([1.5, 0.0, 2.5])
+    assert result["hold_s"] == pytest.approx(0.5)
+    assert result["all"] == pytest.approx(PARAMS)
+    assert "READ_ONLY" in result["set"]
+    # What MAVSDK asked for on connecting, and what it got.
+    answered = station.counters.answered
+    assert answered["COMMAND_LONG:512:148"] >= 1  # REQUEST_MESSAGE AUTOPILOT_VERSION
+    assert answered["COMMAND_LONG:512:242"] >= 1  # REQUEST_MESSAGE HOME_POSITION
+    assert station.counters.sent["AUTOPILOT_VERSION"] >= 1
+    assert station.counters.rejected == {}
+    assert station.counters.errors == {}
+
+
+# --- MAVProxy ---------------------------------------------------------------------------------
+
+POSITION_LINE = re.compile(r"LOCAL_POSITION_NED \{.*?x : (\S+), y : (\S+), z : (\S+),")
+PARAM_LINE = re.compile(r"^PDG_HOLD_S\s+(\S+)\s*$")
+
+
+def _lines(stream: Any, out: queue.Queue[str]) -> None:
+    for line in stream:
+        out.put(line.rstrip("\n"))
+
+
+@contextmanager
+def mavproxy(master: str, home: Path, *extra: str) -> Iterator[queue.Queue[str]]:
+    """MAVProxy, headless, printing the last LOCAL_POSITION_NED and PDG_HOLD_S each second."""
+    commands = "repeat add 1 status LOCAL_POSITION_NED; repeat add 1 param show PDG_HOLD_S"
+    proc = subprocess.Popen(
+        [sys.executable, "-u", "-m", "MAVProxy.mavproxy", f"--master={master}", *extra,
+         "--non-interactive", "--daemon", "--no-state", f"--cmd={commands}"],
+        cwd=home,
+        env={**os.environ, "HOME": str(home), "PYTHONUNBUFFERED": "1"},
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )  # fmt: skip
+    lines: queue.Queue[str] = queue.Queue()
+    reader = threading.Thread(target=_lines, args=(proc.stdout, lines), daemon=True)
+    reader.start()
+    try:
+        yield lines
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+        reader.join(timeout=5)
+        assert proc.stdout is not None
+        proc.stdout.close()
+
+
+def _read_position_and_hold(lines: queue.Queue[str], timeout_s: float) -> tuple[Any, Any]:
+    """The first LOCAL_POSITION_NED [x, y, z] and PDG_HOLD_S that MAVProxy prints."""
+    position = hold = None
+    seen: list[str] = []
+    deadline = time.monotonic() + timeout_s
+    while (position is None or hold is None) and time.monotonic() < deadline:
+        try:
+            line = lines.get(timeout=0.2)
+        except queue.Empty:
+            continue
+        seen.append(line)
+        if (m := POSITION_LINE.search(line)) is not None:
+            position = [float(v) for v in m.groups()]
+        elif (m := PARAM_LINE.match(line)) is not None:
+            hold = float(m.group(1))
+    assert position is not None, "\n".join(seen)
+    assert hold is not None, "\n".join(seen)
+    return position, hold
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("direction", ["gcs_listens", "gcs_connects_in_mavlink1"])
+def test_mavproxy_reads_position_and_parameters(direction: str, tmp_path: Path) -> None:
+    """MAVProxy listens where the vehicle streams (``udpin``), or sends first from its own
+    port (``udpout``), starting in MAVLink 1: the station hears it and answers in MAVLink 2."""
+    why = _installed("MAVProxy", "MAVProxy", 1)
+    if why is not None:
+        pytest.skip(why)
+    port = free_udp_port()
+    remote = ("127.0.0.1", port) if direction == "gcs_listens" else None
+    with GroundStation(SYSTEM_ID, remote=remote, params=PARAMS) as station:
+        if direction == "gcs_listens":
+            master, extra = f"udpin:127.0.0.1:{port}", ()
+        else:
+            master = f"udpout:127.0.0.1:{station.local_address[1]}"
+            extra = ("--mavversion=1.0",)
+        with fed(station), mavproxy(master, tmp_path, *extra) as lines:
+            position, hold = _read_position_and_hold(lines, timeout_s=40)
+    assert position == pytest.approx([123.0, 0.0, -456.0])
+    assert hold == pytest.approx(0.5)
+    counters = station.counters
+    assert counters.answered["FILE_TRANSFER_PROTOCOL:4"] >= 1  # its MAVFTP param.pck: NAKed
+    assert counters.answered["PARAM_REQUEST_LIST"] >= 1  # ... so it fell back
+    if direction == "gcs_connects_in_mavlink1":
+        assert counters.rejected["mavlink1"] >= 1
+    assert counters.errors == {}
+
+
+# --- the protocol, with our codec as the ground tool ------------------------------------------
+
+
+class Tool:
+    """A minimal ground tool: our codec (255/190, as MAVSDK/QGC use) and a UDP socket."""
+
+    def __init__(self, station: GroundStation) -> None:
+        self.station = station
+        self.codec = Codec(255, 190)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(2.0)
+
+    @property
+    def address(self) -> tuple[str, int]:
+        host, port = self.sock.getsockname()
+        return str(host), int(port)
+
+    def send_frame(self, frame: bytes) -> None:
+        before = sum(self.station.counters.received.values())
+        before += sum(self.station.counters.rejected.values())
+        self.sock.sendto(frame, self.station.local_address)
+        for _ in range(200):  # loopback delivers at once; poll until the station has it
+            self.station.poll()
+            after = sum(self.station.counters.received.values())
+            if after + sum(self.station.counters.rejected.values()) > before:
+                return
+            threading.Event().wait(0.005)
+        raise AssertionError("the station never read the frame")
+
+    def send(self, name: str, **fields: Any) -> None:
+        self.send_frame(self.codec.encode_raw(name, **fields))
+
+    def recv(self, n: int) -> list[Decoded]:
+        return [self.codec.decode(self.sock.recvfrom(65535)[0]) for _ in range(n)]
+
+    def command(self, command: int, *params: float) -> list[Decoded]:
+        p = [*params, *([0.0] * (7 - len(params)))]
+        self.send(
+            "COMMAND_LONG",
+            target_system=SYSTEM_ID,
+            target_component=1,
+            command=command,
+            confirmation=0,
+            param1=p[0], param2=p[1], param3=p[2], param4=p[3], param5=p[4], param6=p[5],
+            param7=p[6],
+        )  # fmt: skip
+        replies = [self.recv(1)[0]]
+        while not _is_ack(replies[-1]):
+            replies.append(self.recv(1)[0])
+        return replies
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def _is_ack(decoded: Decoded) -> bool:
+    msg = decoded.message
+    return isinstance(msg, CommandAck) or (isinstance(msg, Other) and msg.name == "COMMAND_ACK")
+
+
+def _ack(decoded: Decoded) -> tuple[int, int]:
+    msg = decoded.message
+    if isinstance(msg, CommandAck):
+        return int(msg.command), int(msg.result)
+    assert isinstance(msg, Other), msg
+    assert msg.name == "COMMAND_ACK", msg
+    return int(msg.fields["command"]), int(msg.fields["result"])
+
+
+def _other(decoded: Decoded, name: str) -> dict[str, Any]:
+    msg = decoded.message
+    assert isinstance(msg, Other), msg
+    assert msg.name == name, msg
+    return dict(msg.fields)
+
+
+@pytest.fixture
+def station() -> Iterator[GroundStation]:
+    with GroundStation(SYSTEM_ID, remote=None, params=PARAMS) as s:
+        yield s
+
+
+@pytest.fixture
+def tool(station: GroundStation) -> Iterator[Tool]:
+    t = Tool(station)
+    try:
+        yield t
+    finally:
+        t.close()
+
+
+@pytest.mark.timeout(20)
+def test_parameters_are_listed_read_and_read_only(tool: Tool) -> None:
+    tool.send("PARAM_REQUEST_LIST", target_system=SYSTEM_ID, target_component=0)
+    values = [_other(d, "PARAM_VALUE") for d in tool.recv(len(PARAMS))]
+    assert {v["param_id"]: v["param_value"] for v in values} == pytest.approx(PARAMS)
+    assert [v["param_index"] for v in values] == [0, 1, 2]
+    assert {v["param_count"] for v in values} == {3}
+
+    tool.send("PARAM_REQUEST_READ", target_system=SYSTEM_ID, target_component=1,
+              param_id=b"PDG_HOLD_S", param_index=-1)  # fmt: skip
+    assert _other(tool.recv(1)[0], "PARAM_VALUE")["param_index"] == 1
+    tool.send("PARAM_REQUEST_READ", target_system=SYSTEM_ID, target_component=1,
+              param_id=b"", param_index=2)  # fmt: skip
+    assert _other(tool.recv(1)[0], "PARAM_VALUE")["param_id"] == "PDG_FZ_MAX_N"
+
+    tool.send("PARAM_SET", target_system=SYSTEM_ID, target_component=1, param_id=b"PDG_HOLD_S",
+              param_value=9.0, param_type=mav.MAV_PARAM_TYPE_REAL32)  # fmt: skip
+    error, value = tool.recv(2)
+    assert _other(error, "PARAM_ERROR")["error"] == mav.MAV_PARAM_ERROR_READ_ONLY
+    assert _other(value, "PARAM_VALUE")["param_value"] == 0.5  # unchanged
+
+    tool.send("PARAM_REQUEST_READ", target_system=SYSTEM_ID, target_component=1,
+              param_id=b"NOPE", param_index=-1)  # fmt: skip
+    assert tool.station.counters.ignored["PARAM_REQUEST_READ"] == 1
+
+
+ACCEPTED, DENIED, UNSUPPORTED = 0, 2, 3
+
+
+@pytest.mark.timeout(20)
+@pytest.mark.parametrize(
+    ("command", "params", "result", "also"),
+    [
+        (512, (148.0,), ACCEPTED, "AUTOPILOT_VERSION"),  # MAVSDK on connect
+        (512, (242.0,), ACCEPTED, "HOME_POSITION"),  # MAVSDK's telemetry plugin
+        (410, (), ACCEPTED, "HOME_POSITION"),  # MAVProxy: GET_HOME_POSITION
+        (520, (1.0,), ACCEPTED, "AUTOPILOT_VERSION"),  # REQUEST_AUTOPILOT_CAPABILITIES
+        (512, (1.0,), ACCEPTED, "SYS_STATUS"),
+        (512, (30.0,), UNSUPPORTED, None),  # ATTITUDE: not modelled
+        (512, (float("nan"),), UNSUPPORTED, None),
+        (511, (32.0, 200_000.0), ACCEPTED, None),  # SET_MESSAGE_INTERVAL LOCAL_POSITION_NED
+        (511, (30.0, 200_000.0), UNSUPPORTED, None),
+        (300, (), DENIED, None),  # MISSION_START: only over the guidance link
+        (185, (1.0,), DENIED, None),  # DO_FLIGHTTERMINATION: likewise
+        (400, (1.0,), UNSUPPORTED, None),  # arm
+    ],
+)
+def test_commands_are_acknowledged(
+    tool: Tool, command: int, params: tuple[float, ...], result: int, also: str | None
+) -> None:
+    *others, ack = tool.command(command, *params)
+    assert _ack(ack) == (command, result)  # and addressed to the tool, or it would not decode
+    names = [d.message.name for d in others if isinstance(d.message, Other)]
+    assert names == ([also] if also else [])
+
+
+@pytest.mark.timeout(20)
+def test_mission_ping_timesync_and_ftp_are_answered(tool: Tool) -> None:
+    tool.send("MISSION_REQUEST_LIST", target_system=SYSTEM_ID, target_component=1,
+              mission_type=0)  # fmt: skip
+    count = _other(tool.recv(1)[0], "MISSION_COUNT")
+    assert (count["count"], count["target_system"], count["target_component"]) == (0, 255, 190)
+
+    tool.send("PING", time_usec=123456, seq=9, target_system=0, target_component=0)
+    ping = _other(tool.recv(1)[0], "PING")
+    assert (ping["time_usec"], ping["seq"], ping["target_system"]) == (123456, 9, 255)
+
+    tool.send("TIMESYNC", tc1=0, ts1=777)
+    sync = _other(tool.recv(1)[0], "TIMESYNC")
+    assert sync["ts1"] == 777
+    assert sync["tc1"] > 0
+
+    # MAVProxy's first request: open @PARAM/param.pck for reading (seq 5, session 3).
+    path = b"@PARAM/param.pck?withdefaults=1"
+    request = bytes([5, 0, 3, 4, len(path), 0, 0, 0, 0, 0, 0, 0]) + path
+    tool.send("FILE_TRANSFER_PROTOCOL", target_network=0, target_system=SYSTEM_ID,
+              target_component=1, payload=list(request.ljust(251, b"\0")))  # fmt: skip
+    nak = bytes(_other(tool.recv(1)[0], "FILE_TRANSFER_PROTOCOL")["payload"])
+    seq, session, opcode, size, req_opcode = nak[0] | nak[1] << 8, nak[2], nak[3], nak[4], nak[5]
+    assert (seq, session, opcode, size, req_opcode, nak[12]) == (6, 3, 129, 1, 4, 10)
+
+
+@pytest.mark.timeout(20)
+def test_streams_at_their_rates_to_remote_and_peers() -> None:
+    now = [100.0]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
+        gcs.bind(("127.0.0.1", 0))
+        gcs.settimeout(2.0)
+        with GroundStation(SYSTEM_ID, remote=gcs.getsockname(), clock=lambda: now[0]) as station:
+            for _ in range(3):  # samples faster than the wall clock: rate-limited
+                station.on_sample(STATE, "guided")
+            sent = station.counters.sent
+            assert sent == {"HEARTBEAT": 1, "STATUSTEXT": 1, "SYS_STATUS": 1,
+                            "LOCAL_POSITION_NED": 1}  # fmt: skip
+            now[0] += 0.1
+            station.on_sample(STATE, "hold")
+            assert (sent["LOCAL_POSITION_NED"], sent["STATUSTEXT"], sent["HEARTBEAT"]) == (2, 2, 1)
+            now[0] += 0.9
+            station.on_sample(STATE, "hold")
+            assert (sent["LOCAL_POSITION_NED"], sent["HEARTBEAT"], sent["SYS_STATUS"]) == (3, 2, 2)
+            client = Codec(255, 190)
+            frames = [client.decode(gcs.recvfrom(65535)[0]) for _ in range(sum(sent.values()))]
+            positions = [d.message for d in frames if isinstance(d.message, PositionPart)]
+            assert len(positions) == 3
+            assert positions[0].r_m.tolist() == [123.0, 456.0]  # north 123, down -456
+            assert {d.system_id for d in frames} == {SYSTEM_ID}
+
+
+@pytest.mark.timeout(20)
+def test_mavlink1_and_misaddressed_senders_become_peers(station: GroundStation) -> None:
+    tool = Tool(station)
+    try:
+        v1 = mav.MAVLink(None, 255, 190)
+        tool.send_frame(v1.heartbeat_encode(6, 8, 0, 0, 0, 3).pack(v1, force_mavlink1=True))
+        assert station.counters.rejected["mavlink1"] == 1
+        assert station.peers == ("{}:{}".format(*tool.address),)
+        station.on_sample(STATE, "guided")  # streams to the peer: it hears MAVLink 2
+        first = tool.sock.recvfrom(65535)[0]
+        assert first[0] == 0xFD
+        tool.send("PARAM_REQUEST_LIST", target_system=SYSTEM_ID + 1, target_component=0)
+        assert station.counters.rejected["wrong_target"] == 1
+        assert station.counters.sent["PARAM_VALUE"] == 0
+    finally:
+        tool.close()
+
+
+@pytest.mark.timeout(20)
+def test_on_sample_never_raises(station: GroundStation) -> None:
+    bad = replace(STATE, r_m=np.array([math.nan, 1.0]))
+    tool = Tool(station)
+    try:
+        tool.send("HEARTBEAT", type=6, autopilot=8, base_mode=0, custom_mode=0,
+                  system_status=0, mavlink_version=3)  # fmt: skip
+        station.on_sample(bad, "fallback")
+        assert station.counters.errors["encode"] == 1
+        tool.send_frame(b"\xfd garbage")
+        assert station.counters.rejected["truncated"] == 1
+        station.on_sample(STATE, "fallback")
+        assert station.counters.sent["LOCAL_POSITION_NED"] == 1
+    finally:
+        tool.close()
+    broken = GroundStation(SYSTEM_ID, remote=None, clock=lambda: 1 / 0)
+    with broken:
+        broken.on_sample(STATE, "guided")
+        assert broken.counters.errors["internal"] == 1
+    broken.on_sample(STATE, "guided")  # closed: a no-op
+
+
+@pytest.mark.timeout(20)
+def test_vehicle_command_wires_a_station_per_ic() -> None:
+    args = build_parser().parse_args(["vehicle", "--gcs-udp", "127.0.0.1:14550"])
+    assert args.gcs_udp == ("127.0.0.1", 14550)
+    assert build_parser().parse_args(["vehicle"]).gcs_udp is None
+    scenario = load_scenario()
+    with ground_station(VehicleRunConfig(), scenario, 2, 3) as none:
+        assert none is None
+    config = VehicleRunConfig(gcs_udp=("127.0.0.1", 14550), hold_s=0.7)
+    with ground_station(config, scenario, 2, 3) as station:
+        assert station is not None
+        assert station.remote == "127.0.0.1:14552"
+        assert station.codec.system_id == 3
+        assert station.local_address[0] == "127.0.0.1"
+
+
+@pytest.mark.timeout(120)
+def test_a_flown_vehicle_streams_its_trajectory_to_a_gcs(tmp_path: Path) -> None:
+    """End to end: guidance service (UDP) + ``fly_all`` with ``gcs_udp``; what a GCS hears lies
+    on the flown trajectory, and the summary carries the station's counters."""
+    from tests.integration.conftest import start_service
+
+    service = start_service(tmp_path, transport="udp")
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
+            gcs.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            gcs.bind(("127.0.0.1", 0))
+            link = LinkOptions(transport="udp", udp_service=("127.0.0.1", service.port))
+            config = VehicleRunConfig(
+                case_id=2, ics=(0,), out_dir=tmp_path, link=link, gcs_udp=gcs.getsockname()
+            )
+            (record,) = fly_all(config, threading.Event())
+            gcs.setblocking(False)
+            frames = []
+            with contextlib.suppress(BlockingIOError):
+                while True:
+                    frames.append(gcs.recv(65535))
+    finally:
+        service.stop()
+    assert record.get("error") is None, record.get("error")
+    client = Codec(255, 190)
+    messages = [client.decode(frame).message for frame in frames]
+    positions = [m for m in messages if isinstance(m, PositionPart)]
+    assert positions, record["ground"]
+    with np.load(tmp_path / f"{record['vehicle']}.npz") as flown:
+        r_m = flown["r_m"]
+    for part in positions:
+        k = round(part.time_ms / 100)  # the sample index at dt = 0.1 s
+        np.testing.assert_allclose(part.r_m, r_m[k], rtol=1e-6)
+    assert record["ground"]["sent"]["LOCAL_POSITION_NED"] == len(positions)
+    assert record["ground"]["errors"] == {}
