@@ -119,6 +119,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", dest="json_path", help="write records to FILE, or - for stdout")
     p.add_argument("--plots", type=Path, help="write the figure set as PNG into DIR")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument(
+        "--fuel-ratio",
+        action="store_true",
+        help="add fuel / fuel-optimal fuel per IC (solves the reference; needs pdg[convex])",
+    )
 
     p = sub.add_parser("service", help="the guidance service (long-lived)")
     p.add_argument("--config", type=Path, help="service TOML: which law flies which vehicle")
@@ -132,6 +137,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep-timeout", type=float, default=1.0, help="seconds per setpoint")
     p.add_argument("--hold", type=float, default=0.5, help="failsafe hold time [s]")
     p.add_argument("--start-timeout", type=float, default=30.0, help="wait for the service [s]")
+    p.add_argument(
+        "--gcs-udp",
+        type=_host_port,
+        metavar="HOST:PORT",
+        help="stream telemetry to a ground tool (MAVProxy, QGC, MAVSDK): IC i to PORT + i",
+    )
     _add_link_args(p)
 
     p = sub.add_parser("demo", help="service + one vehicle per IC over zenoh, no set-up needed")
@@ -139,6 +150,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--law", default=DEFAULT_LAW, choices=sorted(LAWS))
     p.add_argument("--transport", choices=("zenoh", "udp"), default="zenoh")
     p.add_argument("--no-plots", action="store_true")
+
+    p = sub.add_parser("compare", help="write docs/comparison.md: every law vs the fuel optimum")
+    p.add_argument("--out", type=Path, default=Path("docs"), help="docs folder (default docs)")
+    p.add_argument("--seed", type=int, default=0)
 
     p = sub.add_parser("reproduce", help="write docs/reproduction.md: paper claims vs measured")
     p.add_argument("--out", type=Path, default=Path("docs"), help="docs folder (default docs)")
@@ -159,6 +174,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lower-bound", action="store_true", help="also solve the certified bound")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     # --- end reference ---
+
+    # --- campaign: Monte Carlo over dispersed ICs, vehicles and disturbances ---
+    p = sub.add_parser(
+        "campaign",
+        help="Monte Carlo campaign over dispersed descents, in parallel",
+        description="Fly one law over randomly dispersed initial states, vehicles and "
+        "disturbances (sim_vehicle.dispersion); draws whose fuel-optimal reference is "
+        "infeasible are excluded from the landed rate. " + LANDED_HELP,
+    )
+    p.add_argument("--law", default=DEFAULT_LAW, choices=sorted(LAWS), help="guidance law")
+    p.add_argument("--draws", type=int, default=1000, help="number of draws (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
+    p.add_argument("--workers", type=int, help="worker processes (default: CPU count)")
+    p.add_argument("--json", dest="json_path", help="write summary+records to FILE, or -")
+    p.add_argument("--plots", type=Path, help="write histograms and a scatter as PNG into DIR")
+    p.add_argument("--no-reference", action="store_true", help="skip the fuel-optimal SOCP")
+    p.add_argument(
+        "--reference-nodes",
+        type=_positive_int,
+        help="SOCP intervals of the first solve (default 50; checked at 2x, refined at 500)",
+    )
+    p.add_argument("--scenario", type=Path, help="base scenario TOML (default: the paper's)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    # --- end campaign ---
 
     p = sub.add_parser("bench", help="benchmarks: guidance microseconds per step per law")
     p.add_argument("--steps", type=int, default=2000, help="guidance steps per law")
@@ -187,6 +226,7 @@ def main(argv: list[str] | None = None) -> int:
                     json_path=args.json_path,
                     plots_dir=args.plots,
                     quiet=args.quiet,
+                    fuel_ratio=args.fuel_ratio,
                 )
             )
         if args.command == "service":
@@ -215,6 +255,7 @@ def main(argv: list[str] | None = None) -> int:
                     name_prefix=args.name,
                     out_dir=args.out or Path("out/vehicle"),
                     link=_link_options(args),  # type: ignore[arg-type]
+                    gcs_udp=args.gcs_udp,
                 )
             )
         if args.command == "demo":
@@ -234,6 +275,11 @@ def main(argv: list[str] | None = None) -> int:
                     plots=not args.no_plots,
                 )
             )
+        if args.command == "compare":
+            from pdg.compare import CompareConfig
+            from pdg.compare import run as run_compare
+
+            return run_compare(CompareConfig(out_dir=args.out, seed=args.seed))
         if args.command == "reproduce":
             from pdg.reproduce import ReproduceConfig
             from pdg.reproduce import run as run_reproduce
@@ -256,6 +302,26 @@ def main(argv: list[str] | None = None) -> int:
                 )
             )
         # --- end reference ---
+        # --- campaign ---
+        if args.command == "campaign":
+            from pdg.campaign import REFERENCE_NODES, CampaignConfig
+            from pdg.campaign import run as run_campaign
+
+            return run_campaign(
+                CampaignConfig(
+                    law=args.law,
+                    draws=args.draws,
+                    seed=args.seed,
+                    workers=args.workers,
+                    json_path=args.json_path,
+                    plots_dir=args.plots,
+                    reference=not args.no_reference,
+                    reference_nodes=args.reference_nodes or REFERENCE_NODES,
+                    scenario_path=args.scenario,
+                    quiet=args.quiet,
+                )
+            )
+        # --- end campaign ---
         if args.command == "bench":
             from pdg.bench import BenchConfig
             from pdg.bench import run as run_bench

@@ -26,7 +26,9 @@ MISS_TOLERANCE_M = 1.0
 SPEED_TOLERANCE_M_S = 1.0
 CONE_TOLERANCE_M = 0.5
 SATURATION_FRACTION = 0.99
-BOX_TOLERANCE = 1e-9
+BOX_TOLERANCE = 1e-6
+"""Relative: commands reach the vehicle as float32 (MAVLink), whose rounding can put a command
+saturated at a limit up to 6e-8 (half an ulp) above it."""
 
 
 @dataclass(frozen=True)
