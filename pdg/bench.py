@@ -66,10 +66,37 @@ def guidance_step_us(steps: int, repeats: int) -> dict[str, float]:
     return out
 
 
+def convex_replan_ms(repeats: int) -> dict[str, float]:
+    """Wall milliseconds of the ``convex`` steps that re-plan (one descent per repeat)."""
+    observations, problem = _observations()
+    law = make_law("convex")
+    replans: list[float] = []
+    nodes = 0
+    for _ in range(repeats):
+        state = law.reset(problem, observations[0])
+        for obs in observations:
+            start = time.perf_counter()
+            state, _, info = law.step(state, obs, problem)
+            elapsed = time.perf_counter() - start
+            if info.extra.get("replanned"):
+                replans.append(elapsed * 1e3)
+        nodes = int(getattr(law, "nodes", 0))
+    replans.sort()
+    return {
+        "median_ms": statistics.median(replans),
+        "p95_ms": replans[int(0.95 * (len(replans) - 1))],
+        "max_ms": replans[-1],
+        "replans": len(replans),
+        "nodes": nodes,
+    }
+
+
 def run(config: BenchConfig) -> int:
     us = guidance_step_us(config.steps, config.repeats)
     base = us["zemzev"]
+    replan = convex_replan_ms(max(1, config.repeats // 2))
     result = {
+        "convex_replan": replan,
         "guidance_us_per_step": us,
         "ratio_to_zemzev": {k: v / base for k, v in us.items()},
         "steps": config.steps,
@@ -79,6 +106,12 @@ def run(config: BenchConfig) -> int:
     print(f"{'law':<14} {'us/step':>9} {'x zemzev':>9}", file=out)
     for name, value in us.items():
         print(f"{name:<14} {value:>9.1f} {value / base:>9.2f}", file=out)
+    print(
+        f"convex re-plan: median {replan['median_ms']:.1f} ms, p95 {replan['p95_ms']:.1f} ms, "
+        f"max {replan['max_ms']:.1f} ms over {replan['replans']} re-plans at "
+        f"{replan['nodes']} nodes",
+        file=out,
+    )
     if config.json_path == "-":
         sys.stdout.write(json.dumps(result, indent=1) + "\n")
     elif config.json_path:

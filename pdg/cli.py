@@ -76,6 +76,46 @@ def _add_link_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--key-file", type=Path, help="MAVLink signing key (hex); or PDG_MAVLINK_KEY")
 
 
+# --- link faults (protocol.faults) ---
+def _add_fault_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("link faults (seeded by --seed; default: none)")
+    g.add_argument("--loss", type=float, metavar="P", help="frame loss probability, both ways")
+    g.add_argument("--latency-ms", type=float, metavar="X", help="one-way delay, both ways")
+    g.add_argument("--jitter-ms", type=float, metavar="Y", help="uniform +-jitter on the delay")
+    g.add_argument(
+        "--faults",
+        type=Path,
+        metavar="FILE",
+        help="TOML with [faults.uplink] / [faults.downlink]; the flags above override it",
+    )
+
+
+def _fault_options(args: argparse.Namespace) -> dict[str, object]:
+    """``uplink_faults``/``downlink_faults`` for :class:`LinkOptions` from the fault flags."""
+    from dataclasses import replace
+
+    from pdg.errors import ConfigError
+    from protocol.faults import LinkFaults, load_link_faults
+
+    path = getattr(args, "faults", None)
+    up, down = load_link_faults(path) if path is not None else (None, None)
+    flags = {
+        "bernoulli_loss": ("--loss", getattr(args, "loss", None), 1.0),
+        "delay_s": ("--latency-ms", getattr(args, "latency_ms", None), 1e-3),
+        "jitter_s": ("--jitter-ms", getattr(args, "jitter_ms", None), 1e-3),
+    }
+    given = {k: value * scale for k, (_, value, scale) in flags.items() if value is not None}
+    if given:
+        try:
+            up, down = (replace(f or LinkFaults(), **given) for f in (up, down))
+        except ConfigError as err:
+            raise ConfigError(flags[err.field][0], str(err).split(": ", 1)[-1]) from None
+    return {"uplink_faults": up, "downlink_faults": down}
+
+
+# --- end link faults ---
+
+
 def _link_options(args: argparse.Namespace) -> object:
     from pdg.links import LinkOptions
 
@@ -88,6 +128,7 @@ def _link_options(args: argparse.Namespace) -> object:
         port=args.port,
         udp_service=args.udp_service,
         key_file=args.key_file,
+        **_fault_options(args),  # type: ignore[arg-type]  # --- link faults ---
     )
 
 
@@ -144,6 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="stream telemetry to a ground tool (MAVProxy, QGC, MAVSDK): IC i to PORT + i",
     )
     _add_link_args(p)
+    _add_fault_args(p)  # --- link faults ---
 
     p = sub.add_parser("demo", help="service + one vehicle per IC over zenoh, no set-up needed")
     _add_vehicle_args(p)

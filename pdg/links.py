@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
+
 from protocol.codec import Codec
+from protocol.faults import Clock, FaultyTransport, LinkFaults
 from protocol.signing import Signing, configured_key
+from protocol.transport import Transport
 from protocol.udp_transport import UdpServiceTransport, UdpVehicleTransport
 from protocol.zenoh_transport import (
     DEFAULT_EMBEDDED_PORT,
@@ -33,6 +38,12 @@ class LinkOptions:
     port: int = DEFAULT_EMBEDDED_PORT
     udp_service: tuple[str, int] = ("127.0.0.1", 14600)
     key_file: Path | None = None
+    # --- link faults (protocol.faults) ---
+    uplink_faults: LinkFaults | None = None
+    """Injected into what each vehicle receives (service to vehicle); ``None``: none."""
+    downlink_faults: LinkFaults | None = None
+    """Injected into what each vehicle sends (vehicle to service); ``None``: none."""
+    # --- end link faults ---
 
     def zenoh(self, role: Literal["service", "vehicle"]) -> ZenohConfig:
         if self.zenoh_config is not None:
@@ -71,3 +82,41 @@ def service_codec(options: LinkOptions) -> Codec:
 
 def vehicle_codec(options: LinkOptions, system_id: int) -> Codec:
     return Codec(system_id, VEHICLE_COMPONENT_ID, options.signing(system_id % 256))
+
+
+# --- link faults (protocol.faults) ---
+def with_link_faults(
+    options: LinkOptions,
+    transport: Transport,
+    rng: np.random.Generator,
+    clock: Clock | None = None,
+) -> Transport:
+    """``transport`` (a vehicle's) wrapped in a :class:`FaultyTransport` that applies
+    ``downlink_faults`` to what it sends and ``uplink_faults`` to what it receives; unchanged
+    when neither is set. Closing the wrapper closes ``transport``.
+
+    ``clock`` times delays and outages; by default wall seconds since this call, because the
+    vehicle's sim clock is not visible at the transport. Outage windows are therefore measured
+    from when the vehicle's link opens, which includes its wait for the service.
+    """
+    if options.uplink_faults is None and options.downlink_faults is None:
+        return transport
+    if clock is None:
+        t0_s = time.monotonic()
+
+        def clock() -> float:
+            return time.monotonic() - t0_s
+
+    return FaultyTransport(transport, options.downlink_faults, options.uplink_faults, rng, clock)
+
+
+def link_fault_summary(transport: Transport) -> dict[str, dict[str, int]] | None:
+    """The fault counters of a :func:`with_link_faults` transport for a vehicle's summary, as
+    ``{"downlink": ..., "uplink": ...}``; ``None`` for a plain transport."""
+    if not isinstance(transport, FaultyTransport):
+        return None
+    counts = transport.counters.as_dict()
+    return {"downlink": counts["send"], "uplink": counts["recv"]}
+
+
+# --- end link faults ---

@@ -16,6 +16,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from pdg import links  # --- link faults ---
 from pdg.closed_loop import ic_rng
 from pdg.links import LinkOptions, vehicle_codec, vehicle_transport
 from pdg.service_cmd import install_stop_handlers
@@ -74,6 +75,15 @@ def ground_station(
     return GroundStation(system_id, bind, (host, port + ic), params=params)
 
 
+# --- link faults (protocol.faults) ---
+def link_fault_rng(config: VehicleRunConfig, ic: int) -> np.random.Generator:
+    """Vehicle ``ic``'s own fault stream, apart from its dynamics' ``ic_rng``."""
+    return np.random.default_rng([config.seed, config.case_id, ic, 7])
+
+
+# --- end link faults ---
+
+
 def fly_one(
     config: VehicleRunConfig,
     scenario: Scenario,
@@ -105,12 +115,20 @@ def fly_one(
         ground_station(config, scenario, ic, system_id) as ground,
     ):
         link = MavlinkLink(transport, vehicle_codec(config.link, system_id), tlog.write)
+        # --- link faults: downlink on what the vehicle sends, uplink on what it receives. The
+        # wrapper owns nothing but ``transport``, which its own ``with`` closes. Outages are on
+        # wall seconds since here: the sim clock is not visible at the transport. ---
+        link.transport = links.with_link_faults(config.link, transport, link_fault_rng(config, ic))
+        # --- end link faults ---
         runtime = VehicleRuntime(
             vc, scenario, initial, link, rng, after_sample=tlog.flush, ground=ground
         )
         summary = runtime.run(stop)
     if ground is not None:
         summary["ground"] = ground.counters.as_dict()
+    link_faults = links.link_fault_summary(link.transport)  # --- link faults ---
+    if link_faults is not None:
+        summary["link_faults"] = link_faults
     summary.update(
         law=config.law_label,
         rx0_m=initial.rx_m,
