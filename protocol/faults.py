@@ -44,12 +44,12 @@ from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from types import TracebackType
 from typing import Any, Generic, Self, TypeVar
 
 import numpy as np
 
 from pdg.errors import ConfigError
+from protocol.closing import Closing
 from protocol.errors import TransportClosed, TransportTimeout
 from protocol.transport import Datagram, Transport
 
@@ -423,7 +423,7 @@ class _Direction(Generic[P]):
         self._held = None
 
 
-class FaultyTransport:
+class FaultyTransport(Closing):
     """A :class:`~protocol.transport.Transport` that injects ``send_faults`` into what it sends
     and ``recv_faults`` into what it receives (``None``: that direction passes untouched).
 
@@ -505,14 +505,3 @@ class FaultyTransport:
             self._send.clear()
             self._recv.clear()
         self.inner.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import Protocol, Self
 
+from protocol.closing import Closing
 from protocol.errors import TransportClosed, TransportTimeout
 
 
@@ -94,11 +95,13 @@ class MemoryBus:
         if target is None:
             raise ValueError("the service endpoint must name the vehicle it sends to")
         with self._lock:
-            inbox = self._inboxes.setdefault(target, BoundedInbox())
+            inbox = self._inboxes.get(target)
+            if inbox is None:
+                inbox = self._inboxes[target] = BoundedInbox()
         inbox.put(Datagram(sender if sender != self.SERVICE else self.SERVICE, payload))
 
 
-class MemoryTransport:
+class MemoryTransport(Closing):
     def __init__(self, bus: MemoryBus, name: str, inbox: BoundedInbox) -> None:
         self._bus, self.name, self._inbox = bus, name, inbox
         self._closed = False
@@ -115,14 +118,3 @@ class MemoryTransport:
 
     def close(self) -> None:
         self._closed = True
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()

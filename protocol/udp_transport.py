@@ -17,9 +17,8 @@ from __future__ import annotations
 import select
 import socket
 import time
-from types import TracebackType
-from typing import Self
 
+from protocol.closing import Closing
 from protocol.errors import TransportClosed, TransportError, TransportTimeout
 from protocol.transport import Datagram
 
@@ -52,7 +51,7 @@ def _resolve(address: Address) -> tuple[socket.AddressFamily, tuple[str, int]]:
     return family, (str(sockaddr[0]), int(sockaddr[1]))
 
 
-class _UdpEndpoint:
+class _UdpEndpoint(Closing):
     def __init__(self, bind: Address) -> None:
         family, sockaddr = _resolve(bind)
         self._family = family
@@ -109,17 +108,6 @@ class _UdpEndpoint:
     def close(self) -> None:
         self._closed = True
         self._sock.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 class UdpVehicleTransport(_UdpEndpoint):

@@ -20,12 +20,12 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Literal, Self
+from typing import Any, Literal
 
 import zenoh
 
 from protocol import keys
+from protocol.closing import Closing
 from protocol.errors import TransportClosed, TransportError, TransportTimeout
 from protocol.transport import BoundedInbox, Datagram, MemoryBus
 
@@ -134,7 +134,7 @@ class _MatchWatch:
             self.event.clear()
 
 
-class _ZenohEndpoint:
+class _ZenohEndpoint(Closing):
     def __init__(
         self,
         session_config: ZenohConfig | zenoh.Config | None,
@@ -205,17 +205,6 @@ class _ZenohEndpoint:
             _undeclare(entity)
         if self._owns_session:
             self._session.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 class ZenohVehicleTransport(_ZenohEndpoint):

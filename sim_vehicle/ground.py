@@ -37,9 +37,9 @@ import time
 from collections import Counter, OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from types import TracebackType
-from typing import Any, Self
+from typing import Any
 
+from protocol.closing import Closing
 from protocol.codec import Codec, Decoded, Other
 from protocol.errors import DecodeError, EncodeError, TransportError, TransportTimeout
 from protocol.messages import (
@@ -165,7 +165,7 @@ def _resolve(address: Address, family: socket.AddressFamily) -> str:
     return format_peer((str(sockaddr[0]), int(sockaddr[1])))
 
 
-class GroundStation:
+class GroundStation(Closing):
     """A ground-tool endpoint for vehicle ``system_id``: a context manager owning one UDP socket.
 
     ``bind``: the local address (port 0: a free one, see :attr:`local_address`). ``remote``:
@@ -259,17 +259,6 @@ class GroundStation:
     def close(self) -> None:
         self._closed = True
         self._transport.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     # --- streaming ----------------------------------------------------------------------------
 

@@ -10,11 +10,11 @@ from __future__ import annotations
 import struct
 import time
 from pathlib import Path
-from types import TracebackType
-from typing import Self
+
+from protocol.closing import Closing
 
 
-class TlogWriter:
+class TlogWriter(Closing):
     def __init__(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
@@ -29,14 +29,3 @@ class TlogWriter:
 
     def close(self) -> None:
         self._file.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
