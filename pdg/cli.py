@@ -241,6 +241,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     # --- end campaign ---
 
+    p = sub.add_parser("keygen", help="write a new MAVLink 2 signing key (hex) to FILE")
+    p.add_argument("file", type=Path, help="key file to create (mode 0600; never overwritten)")
+
     p = sub.add_parser("bench", help="benchmarks: guidance microseconds per step per law")
     p.add_argument("--steps", type=int, default=2000, help="guidance steps per law")
     p.add_argument("--json", dest="json_path", help="write results to FILE, or - for stdout")
@@ -364,6 +367,10 @@ def main(argv: list[str] | None = None) -> int:
                 )
             )
         # --- end campaign ---
+        if args.command == "keygen":
+            from pdg.keygen import run as run_keygen
+
+            return run_keygen(args.file)
         if args.command == "bench":
             from pdg.bench import BenchConfig
             from pdg.bench import run as run_bench

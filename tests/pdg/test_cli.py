@@ -107,3 +107,16 @@ def test_help_defines_landed() -> None:
     assert done.returncode == 0
     assert "'landed' means" in done.stdout
     assert "-0.5 m" in done.stdout
+
+
+@pytest.mark.timeout(60)
+def test_keygen_writes_a_private_key_the_link_loads(tmp_path: Path) -> None:
+    from protocol.signing import load_key
+
+    key_file = tmp_path / "key.hex"
+    assert pdg("keygen", str(key_file)).returncode == 0
+    assert key_file.stat().st_mode & 0o777 == 0o600
+    assert len(load_key(str(key_file))) == 32
+    again = pdg("keygen", str(key_file))  # never overwrites
+    assert again.returncode == 2
+    assert "refusing to overwrite" in again.stderr

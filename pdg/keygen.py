@@ -1,0 +1,25 @@
+"""``pdg keygen``: a fresh MAVLink 2 signing key in a file only its owner can read."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+from pdg.errors import ConfigError
+from protocol.signing import generate_key
+
+
+def run(path: Path) -> int:
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        raise ConfigError("file", "exists; refusing to overwrite a key", str(path)) from None
+    except OSError as err:
+        raise ConfigError("file", f"cannot create: {err.strerror}", str(path)) from None
+    with os.fdopen(fd, "w") as f:
+        f.write(generate_key() + "\n")
+    print(
+        f"wrote a signing key to {path}; use --key-file {path} or PDG_MAVLINK_KEY", file=sys.stderr
+    )
+    return 0
