@@ -7,8 +7,7 @@ accepted stamp, or older than it (out of order or stale). Rejected states never 
 from __future__ import annotations
 
 import math
-from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -20,19 +19,16 @@ MAX_SPEED_M_S = 1.0e4
 
 @dataclass
 class StateGate:
-    """Per-vehicle admission of states. ``rejections`` counts each reason."""
+    """Per-vehicle admission of states; the caller counts the reasons it returns."""
 
     announcement: Announcement
     last_time_s: float | None = None
-    rejections: Counter[str] = field(default_factory=Counter)
 
     def check(self, state: VehicleState) -> str | None:
         """Return the rejection reason, or None and remember the stamp if the state is fit."""
         reason = self._reason(state)
         if reason is None:
             self.last_time_s = state.time_s
-        else:
-            self.rejections[reason] += 1
         return reason
 
     def _reason(self, s: VehicleState) -> str | None:

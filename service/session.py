@@ -46,7 +46,6 @@ class Session:
             if force.shape != (2,) or not np.all(np.isfinite(force)):
                 raise ValueError(f"law returned {force!r}")
         except Exception:  # a law fault must never take the service down
-            self.gate.rejections["law_error"] += 1
             return None, "law_error"
         self.law_state, self.last_info = law_state, info
         self.setpoints_sent += 1
