@@ -15,15 +15,15 @@ returns the box corner that does best. The filter is pure and keeps no state of 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
 import numpy as np
 
-from service.guidance.constraints import glide_slope_margin_m
-from service.guidance.critic import Critic
-from service.guidance.estimation import estimate_disturbance
+from service.guidance.critic import Critic, CriticState
+from service.guidance.estimation import disturbance_components
 from service.guidance.law import GuidanceLaw
 from service.guidance.problem import Array, GuidanceProblem, Observation, StepInfo
 from service.guidance.zemzev import ZemZev
@@ -39,19 +39,20 @@ class ConeFilter:
     braking_fraction: float = 0.5
     slack_m: float = 0.25
 
-    def constraint(
-        self, obs: Observation, problem: GuidanceProblem, d_hat: Array
-    ) -> tuple[Array, float, float]:
-        """(c, b, h): the filter needs c . u >= b; h is the cone margin."""
+    def constraint_components(
+        self, obs: Observation, problem: GuidanceProblem, d_hat: tuple[float, float]
+    ) -> tuple[float, float, float, float]:
+        """``constraint`` in plain floats: (c_x, c_z, b, h)."""
         t = problem.tan_glide_slope
-        dx = float(obs.r_m[0]) - problem.target_x_m
-        s = math.copysign(1.0, dx) if dx != 0.0 else math.copysign(1.0, float(obs.v_m_s[0]))
-        c = np.array([-s, t])
+        rx, rz = obs.r_m.tolist()
+        vx, vz = obs.v_m_s.tolist()
+        dx = rx - problem.target_x_m
+        s = math.copysign(1.0, dx) if dx != 0.0 else math.copysign(1.0, vx)
         m = obs.mass_kg
-        h = glide_slope_margin_m(obs.r_m, problem)
-        h_dot = t * float(obs.v_m_s[1]) - s * float(obs.v_m_s[0])
-        drift = t * (float(d_hat[1]) - problem.gravity_m_s2) - s * float(d_hat[0])
-        best = float(np.abs(c) @ problem.thrust_max_n) / m + drift
+        h = t * (rz - problem.zf_m) - abs(dx)  # glide_slope_margin_m
+        h_dot = t * vz - s * vx
+        drift = t * (d_hat[1] - problem.gravity_m_s2) - s * d_hat[0]
+        best = _box_reach(t, problem.fx_max_n, problem.fz_max_n) / m + drift
         a_b = max(self.braking_fraction * best, 1e-6)
         room = max(h + self.slack_m, 0.0)
         root = math.sqrt(2.0 * a_b * room)
@@ -59,7 +60,85 @@ class ConeFilter:
         required = -self.alpha_per_s * h2
         if root > 1e-9 and h_dot < 0.0:
             required -= a_b * h_dot / root
-        return c, m * (required - drift), h
+        return -s, t, m * (required - drift), h
+
+    def constraint(
+        self, obs: Observation, problem: GuidanceProblem, d_hat: Array
+    ) -> tuple[Array, float, float]:
+        """(c, b, h): the filter needs c . u >= b; h is the cone margin."""
+        cx, cz, b, h = self.constraint_components(obs, problem, (float(d_hat[0]), float(d_hat[1])))
+        return np.array([cx, cz]), b, h
+
+
+def _dot2(a0: float, a1: float, b0: float, b1: float) -> float:
+    """a . b for two-vectors, through numpy as the array form computes it: its BLAS dot fuses
+    the second multiply-add, and the filter's own feedback through d_hat amplifies a difference
+    in the last bit into a visibly different descent."""
+    return float(np.dot([a0, a1], [b0, b1]))
+
+
+_DOT_SLACK = 8.0 * 2.0**-53
+"""|plain a.b - numpy's a.b| <= 4 u (|a0 b0| + |a1 b1|) (u = 2^-53): numpy fuses the second
+multiply-add, the plain sum rounds three times. Twice that is the margin of ``_dot2_at_least``."""
+
+
+def _dot2_at_least(a0: float, a1: float, b0: float, b1: float, bound: float) -> bool:
+    """``_dot2``(a, b) >= bound, decided from the plain float sum when it is clear of ``bound``
+    by more than the two can differ (the usual case), and through numpy otherwise."""
+    p0, p1 = a0 * b0, a1 * b1
+    gap = (p0 + p1) - bound
+    margin = _DOT_SLACK * (abs(p0) + abs(p1)) + 1e-300  # + whatever underflow loses
+    if gap > margin:
+        return True
+    if -gap > margin:
+        return False
+    return _dot2(a0, a1, b0, b1) >= bound  # close, or not finite
+
+
+@functools.lru_cache(maxsize=64)
+def _box_reach(tan_slope: float, fx_max: float, fz_max: float) -> float:
+    """|c| . F_max = F_x + tan(theta) F_z: the box's best thrust along grad h (either side)."""
+    return _dot2(1.0, abs(tan_slope), fx_max, fz_max)
+
+
+def _clip(value: float, limit: float) -> float:
+    """np.clip(value, -limit, limit) for one float (a NaN stays NaN)."""
+    return -limit if value < -limit else (limit if value > limit else value)
+
+
+def _sign(value: float) -> float:
+    """np.sign for one float."""
+    return 1.0 if value > 0.0 else (-1.0 if value < 0.0 else value * 0.0)
+
+
+def project_components(
+    u0x: float, u0z: float, cx: float, cz: float, b: float, fx_max: float, fz_max: float
+) -> tuple[float, float, bool]:
+    """``project_to_box_halfplane`` in plain floats: (u_x, u_z, feasible)."""
+    u0x, u0z = _clip(u0x, fx_max), _clip(u0z, fz_max)
+    if _dot2_at_least(cx, cz, u0x, u0z, b):
+        return u0x, u0z, True
+    ax, az = cx * fx_max, cz * fz_max  # constraint on y: a . y >= b
+    y0x, y0z = u0x / fx_max, u0z / fz_max
+    # candidates: projection onto the line, then the line's crossings of the square's edges
+    k = (b - _dot2(ax, az, y0x, y0z)) / _dot2(ax, az, ax, az)
+    candidates = [(y0x + k * ax, y0z + k * az)]
+    if abs(az) > 1e-300:  # crossings of the edges y_x = -1, +1
+        candidates += [(edge, (b - ax * edge) / az) for edge in (-1.0, 1.0)]
+    if abs(ax) > 1e-300:  # crossings of the edges y_z = -1, +1
+        candidates += [((b - az * edge) / ax, edge) for edge in (-1.0, 1.0)]
+    best: tuple[float, float] | None = None
+    best_d2 = math.inf
+    limit = 1.0 + 1e-12
+    for yx, yz in candidates:
+        if abs(yx) <= limit and abs(yz) <= limit:
+            ex, ez = yx - y0x, yz - y0z
+            d2 = ex * ex + ez * ez
+            if best is None or d2 < best_d2:
+                best, best_d2 = (yx, yz), d2
+    if best is None:
+        return _sign(ax) * fx_max, _sign(az) * fz_max, False
+    return _clip(best[0], 1.0) * fx_max, _clip(best[1], 1.0) * fz_max, True
 
 
 def project_to_box_halfplane(u0: Array, c: Array, b: float, fmax: Array) -> tuple[Array, bool]:
@@ -69,31 +148,10 @@ def project_to_box_halfplane(u0: Array, c: Array, b: float, fmax: Array) -> tupl
     half-plane intersected with the unit square; when they do not meet, the square's corner
     that maximises c . u is returned.
     """
-    u0 = np.clip(u0, -fmax, fmax)
-    if float(c @ u0) >= b:
-        return u0, True
-    a = c * fmax  # constraint on y: a . y >= b
-    y0 = u0 / fmax
-    best: Array | None = None
-    # candidates: projection onto the line, then the line's crossings of the square's edges
-    y_line = y0 + (b - float(a @ y0)) / float(a @ a) * a
-    candidates = [y_line]
-    for i in range(2):
-        j = 1 - i
-        if abs(a[j]) > 1e-300:
-            for edge in (-1.0, 1.0):
-                y = np.empty(2)
-                y[i] = edge
-                y[j] = (b - a[i] * edge) / a[j]
-                candidates.append(y)
-    for y in candidates:
-        if np.all(np.abs(y) <= 1.0 + 1e-12) and (
-            best is None or np.sum((y - y0) ** 2) < np.sum((best - y0) ** 2)
-        ):
-            best = y
-    if best is None:
-        return np.sign(a) * fmax, False
-    return np.clip(best, -1.0, 1.0) * fmax, True
+    ux, uz, feasible = project_components(
+        float(u0[0]), float(u0[1]), float(c[0]), float(c[1]), b, float(fmax[0]), float(fmax[1])
+    )
+    return np.array([ux, uz]), feasible
 
 
 @dataclass(frozen=True)
@@ -118,24 +176,59 @@ class Filtered:
     def step(
         self, state: FilteredState, observation: Observation, problem: GuidanceProblem
     ) -> tuple[FilteredState, Array, StepInfo]:
-        inner_state, u0, info = self.inner.step(state.inner, observation, problem)
-        d_hat = estimate_disturbance(state.previous, observation, state.last_force_n, problem)
-        c, b, h = self.cone.constraint(observation, problem, d_hat)
-        force, feasible = project_to_box_halfplane(
-            np.asarray(u0, dtype=float), c, b, problem.thrust_max_n
-        )
-        if hasattr(inner_state, "last_force_n"):
-            inner_state = replace(inner_state, last_force_n=force)
+        inner_before = state.inner
+        inner_state, u0, info = self.inner.step(inner_before, observation, problem)
+        d = info.disturbance_estimate_m_s2
+        if (
+            type(inner_before) is CriticState
+            and inner_before.previous is state.previous
+            and inner_before.last_force_n is state.last_force_n
+            and d is not None
+        ):  # the critic has just estimated d_hat from these very inputs
+            d_hat = (float(d[0]), float(d[1]))
+        else:
+            d_hat = disturbance_components(state.previous, observation, state.last_force_n, problem)
+        cx, cz, b, h = self.cone.constraint_components(observation, problem, d_hat)
+        fx_max, fz_max = problem.fx_max_n, problem.fz_max_n
+        u0x, u0z = np.asarray(u0, dtype=float).tolist()
+        clipped_x = -fx_max if u0x < -fx_max else (fx_max if u0x > fx_max else u0x)  # _clip
+        clipped_z = -fz_max if u0z < -fz_max else (fz_max if u0z > fz_max else u0z)
+        fx, fz, feasible = project_components(clipped_x, clipped_z, cx, cz, b, fx_max, fz_max)
+        if (
+            fx == u0x
+            and fz == u0z
+            and type(inner_state) is CriticState
+            and inner_state.last_force_n is u0
+        ):  # the critic's own array already holds exactly this command
+            force = u0
+        else:
+            force = np.array([fx, fz])
+            inner_state = _commanded(inner_state, force)
         extra = {
-            **info.extra,
+            **info.extra,  # (empty for the project's laws)
             "cone_margin_m": h,
-            "filter_active": bool(
-                np.any(force != np.clip(u0, -problem.thrust_max_n, problem.thrust_max_n))
-            ),
+            "filter_active": fx != clipped_x or fz != clipped_z,
             "filter_feasible": feasible,
         }
-        info = replace(info, extra=extra)
+        if type(info) is StepInfo:  # what dataclasses.replace(info, extra=extra) builds
+            info = StepInfo(info.weights, info.residual, d, extra)
+        else:
+            info = replace(info, extra=extra)
         return FilteredState(inner_state, observation, force), force, info
+
+
+def _commanded(inner_state: Any, force: Array) -> Any:
+    """The inner law's state told the thrust actually commanded, where it keeps its own.
+
+    The critic's state is rebuilt directly: ``dataclasses.replace`` costs as much as the whole
+    filter."""
+    if type(inner_state) is CriticState:
+        return CriticState(
+            inner_state.adaptive, inner_state.previous, force, inner_state.previous_regressor
+        )
+    if hasattr(inner_state, "last_force_n"):
+        return replace(inner_state, last_force_n=force)
+    return inner_state
 
 
 @dataclass(frozen=True)

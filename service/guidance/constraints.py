@@ -20,6 +20,8 @@ def state_barrier(
     Outside the cone or below zf the paper's barrier is undefined (negative denominators); the
     denominators are floored at ``floor_m`` so X stays large and positive there.
     """
-    cone = max(glide_slope_margin_m(r_m, problem), floor_m)
-    height = max(float(r_m[1]) - problem.zf_m, floor_m)
-    return sigma1 / cone + sigma2 / height
+    rx, rz = r_m.tolist()
+    height = rz - problem.zf_m
+    # glide_slope_margin_m, written out
+    cone = problem.tan_glide_slope * height - abs(rx - problem.target_x_m)
+    return sigma1 / max(cone, floor_m) + sigma2 / max(height, floor_m)

@@ -25,6 +25,8 @@ lists every deviation from the paper. In short, per axis i in (x, z):
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
@@ -32,7 +34,7 @@ import numpy as np
 
 from service.guidance.adaptive import AdaptiveState, WeightIntegrator, adapt
 from service.guidance.constraints import state_barrier
-from service.guidance.estimation import estimate_disturbance
+from service.guidance.estimation import disturbance_components
 from service.guidance.problem import (
     Array,
     GuidanceProblem,
@@ -40,11 +42,20 @@ from service.guidance.problem import (
     StepInfo,
     time_to_go_s,
 )
-from service.guidance.saturation import control_from_gradient, input_cost
-from service.guidance.zemzev import zero_effort_errors
+from service.guidance.saturation import (
+    atanh_log1m_sq,
+    box_ratio,
+    input_cost_from,
+    saturated_control,
+)
+from service.guidance.zemzev import zero_effort_components
 
 N_WEIGHTS = 4
 """[W_xa, W_xh, W_za, W_zh]."""
+
+AxisTerms = tuple[float, float, float, float, float, float, float]
+"""One axis's regressor rows psi_a (saturation) and psi_h (ZEM-ZEV) with the non-zero entries
+of their derivatives: (psi_a, psi_h, dpsi_a/dr, dpsi_a/dv, dpsi_h/dr, dpsi_a/dt, dpsi_h/dt)."""
 
 
 def inverse_saturation(y: Array, y_c: float) -> tuple[Array, Array, Array]:
@@ -62,6 +73,97 @@ def inverse_saturation(y: Array, y_c: float) -> tuple[Array, Array, Array]:
     return g, G, dg
 
 
+def _axis_terms(
+    zem: float,
+    zev: float,
+    g_axis: float,
+    F: float,
+    R: float,
+    y: float,
+    ac: float,
+    atanh_ac: float,
+    log1m_ac2: float,
+    slope_c: float,
+    mass: tuple[float, float],
+    times: tuple[float, float, float, float],
+) -> AxisTerms:
+    """``critic_regressor`` for one axis in plain floats, the same operations in the same order
+    as the array form: y = m a / F, ac = min(|y|, y_c) with atanh(ac) and ln(1 - ac^2) given,
+    slope_c = 1 / (1 - y_c^2), mass = (m, m^2), times = (T, T^2, T^3, T^4)."""
+    m, m2 = mass
+    T, T2, T3, T4 = times
+    # inverse_saturation at y: g and G
+    excess = abs(y) - ac
+    sign = 1.0 if y > 0.0 else (-1.0 if y < 0.0 else y * 0.0)  # np.sign
+    g_y = sign * (atanh_ac + slope_c * excess)
+    G_y = ac * atanh_ac + 0.5 * log1m_ac2 + atanh_ac * excess + 0.5 * slope_c * (excess * excess)
+    d_demand_dt = 12.0 * zem / T3 - 8.0 * zev / T2 - 2.0 * g_axis / T
+    q = zem - T * zev  # = r* - r + g T^2/2, independent of v
+    q2 = q**2
+    scale = R * F**2 / (2.0 * m2)
+    dpsi_dy = scale * T * g_y
+    dpsi_dy_m_F = dpsi_dy * (m / F)
+    return (
+        scale * T * G_y,
+        3.0 * R * q2 / T3,
+        dpsi_dy_m_F * (-6.0 / T2),
+        dpsi_dy_m_F * (-4.0 / T),
+        -6.0 * R * q / T3,
+        -scale * G_y + dpsi_dy_m_F * d_demand_dt,
+        3.0 * R * (-2.0 * q * g_axis * T / T3 + 3.0 * q2 / T4),
+    )
+
+
+def _regressor_inputs(
+    observation: Observation, problem: GuidanceProblem, T: float, y_c: float
+) -> tuple[tuple[float, float, float, float], tuple[float, float, float, float], float, float]:
+    """(ZEM_x, ZEM_z, ZEV_x, ZEV_z), (y_x, y_z, ac_x, ac_z), T^2, m^2 with y_i = m a_i / F_i,max,
+    a = 6 ZEM/T^2 - 2 ZEV/T the energy-optimal demand and ac_i = min(|y_i|, y_c)."""
+    zem_x, zem_z, zev_x, zev_z = zero_effort_components(observation, problem, T)
+    m, T2 = observation.mass_kg, T**2
+    yx = m * (6.0 * zem_x / T2 - 2.0 * zev_x / T) / problem.fx_max_n
+    yz = m * (6.0 * zem_z / T2 - 2.0 * zev_z / T) / problem.fz_max_n
+    # np.minimum: a NaN stays NaN
+    return (zem_x, zem_z, zev_x, zev_z), (yx, yz, min(abs(yx), y_c), min(abs(yz), y_c)), T2, m**2
+
+
+def _regressor_axes(
+    observation: Observation,
+    problem: GuidanceProblem,
+    T: float,
+    r_weights: tuple[float, float],
+    y_c: float,
+    errors: tuple[float, float, float, float],
+    ratios: tuple[float, float, float, float],
+    T2: float,
+    m2: float,
+    atanh_ac: Sequence[float],
+    log1m_ac2: Sequence[float],
+) -> tuple[AxisTerms, AxisTerms]:
+    """Both axes of the regressor from ``_regressor_inputs`` and atanh/ln(1 - .^2) of ac."""
+    zem_x, zem_z, zev_x, zev_z = errors
+    yx, yz, acx, acz = ratios
+    slope_c = 1.0 / (1.0 - y_c**2)
+    mass, times = (observation.mass_kg, m2), (T, T2, T**3, T**4)
+    gz = -problem.gravity_m_s2
+    Rx, Rz = r_weights
+    fx, fz = problem.fx_max_n, problem.fz_max_n
+    ax, az = atanh_ac[0], atanh_ac[1]
+    lx, lz = log1m_ac2[0], log1m_ac2[1]
+    return (
+        _axis_terms(zem_x, zev_x, 0.0, fx, Rx, yx, acx, ax, lx, slope_c, mass, times),
+        _axis_terms(zem_z, zev_z, gz, fz, Rz, yz, acz, az, lz, slope_c, mass, times),
+    )
+
+
+def _jacobian(x: AxisTerms, z: AxisTerms) -> Array:
+    """dpsi/dx: rows [a_x, h_x, a_z, h_z], columns [rx, rz, vx, vz]."""
+    jac = np.zeros((4, 4))
+    jac[0, 0], jac[0, 2], jac[1, 0] = x[2], x[3], x[4]
+    jac[2, 1], jac[2, 3], jac[3, 1] = z[2], z[3], z[4]
+    return jac
+
+
 def critic_regressor(
     observation: Observation,
     problem: GuidanceProblem,
@@ -70,32 +172,23 @@ def critic_regressor(
     y_c: float,
 ) -> tuple[Array, Array, Array]:
     """psi (4,), dpsi/dx (4x4) and dpsi/dt (4,) for x = [rx, rz, vx, vz], mass held fixed."""
-    zem, zev = zero_effort_errors(observation, problem, t_go_s)
-    g_vec = problem.gravity_vector_m_s2
-    m = observation.mass_kg
-    fmax = problem.thrust_max_n
-    T = t_go_s
-    demand = 6.0 * zem / T**2 - 2.0 * zev / T
-    d_demand_dt = 12.0 * zem / T**3 - 8.0 * zev / T**2 - 2.0 * g_vec / T
-    y = m * demand / fmax
-    g, G, _ = inverse_saturation(y, y_c)
-    q = zem - T * zev  # = r* - r + g T^2/2, independent of v
-    psi = np.zeros(4)
-    jac = np.zeros((4, 4))
-    dpsi_dt = np.zeros(4)
-    for i in range(2):
-        R, F = r_weights[i], fmax[i]
-        a_row, h_row = 2 * i, 2 * i + 1
-        scale = R * F**2 / (2.0 * m**2)
-        psi[a_row] = scale * T * G[i]
-        dpsi_dy = scale * T * g[i]
-        jac[a_row, i] = dpsi_dy * (m / F) * (-6.0 / T**2)
-        jac[a_row, 2 + i] = dpsi_dy * (m / F) * (-4.0 / T)
-        dpsi_dt[a_row] = -scale * G[i] + dpsi_dy * (m / F) * d_demand_dt[i]
-        psi[h_row] = 3.0 * R * q[i] ** 2 / T**3
-        jac[h_row, i] = -6.0 * R * q[i] / T**3
-        dpsi_dt[h_row] = 3.0 * R * (-2.0 * q[i] * g_vec[i] * T / T**3 + 3.0 * q[i] ** 2 / T**4)
-    return psi, jac, dpsi_dt
+    errors, ratios, T2, m2 = _regressor_inputs(observation, problem, t_go_s, y_c)
+    atanh_ac, log1m_ac2 = atanh_log1m_sq(ratios[2:])
+    x, z = _regressor_axes(
+        observation,
+        problem,
+        t_go_s,
+        (float(r_weights[0]), float(r_weights[1])),
+        y_c,
+        errors,
+        ratios,
+        T2,
+        m2,
+        atanh_ac,
+        log1m_ac2,
+    )
+    psi = np.array([x[0], x[1], z[0], z[1]])
+    return psi, _jacobian(x, z), np.array([x[5], x[6], z[5], z[6]])
 
 
 @dataclass(frozen=True)
@@ -114,6 +207,10 @@ class Critic:
     projected onto the trust region [0.98, 1.1] (docs/critic.md says why it is narrow);
     y_c = 0.999; the paper's barrier (10) with sigma1 = sigma2 = 1;
     w in Xi is gravity plus the disturbance estimated from velocity samples and own commands.
+
+    The per-sample arithmetic is on plain floats (two axes, four weights); numpy does the
+    transcendentals, the matrix products and the eigen-decomposition, so the results are
+    bit-identical to the array formulation.
     """
 
     name: ClassVar[str] = "critic"
@@ -134,49 +231,95 @@ class Critic:
         return CriticState(AdaptiveState.start(np.ones(N_WEIGHTS)), None, np.zeros(2))
 
     def _learn(
-        self, state: CriticState, observation: Observation, problem: GuidanceProblem
-    ) -> tuple[AdaptiveState, float | None, Array]:
-        """Bellman residual over the last sample, evaluated where its command was applied."""
-        d_hat = estimate_disturbance(state.previous, observation, state.last_force_n, problem)
-        previous = state.previous
-        if previous is None or state.previous_regressor is None:
-            return state.adaptive, None, d_hat
-        R = np.array(self.r_weights)
-        jac, dpsi_dt = state.previous_regressor
+        self,
+        state: CriticState,
+        previous: Observation,
+        regressor: tuple[Array, Array],
+        problem: GuidanceProblem,
+        dt_s: float,
+        d_hat: tuple[float, float],
+        last_force: tuple[float, float],
+        u_cost: float,
+    ) -> tuple[AdaptiveState, float]:
+        """Bellman residual over the last sample, evaluated where its command ``last_force`` was
+        applied (``u_cost`` = U of that command), and the adapted weights."""
+        jac, dpsi_dt = regressor
         m = previous.mass_kg
-        w = problem.gravity_vector_m_s2 + (d_hat if self.w_source == "estimated" else 0.0)
-        x_dot = np.concatenate([previous.v_m_s, state.last_force_n / m + w])
-        xi = dpsi_dt + jac @ x_dot
+        vx, vz = previous.v_m_s.tolist()
+        dx, dz = d_hat if self.w_source == "estimated" else (0.0, 0.0)
+        # x_dot = A x + B u + w = (v, u/m + w), w = g + d_hat with g = (0, -g0)
+        x_dot = np.array(
+            [
+                vx,
+                vz,
+                last_force[0] / m + (0.0 + dx),
+                last_force[1] / m + (-problem.gravity_m_s2 + dz),
+            ]
+        )
+        xi = dpsi_dt + jac @ x_dot  # eq. (25)
         theta = (
             state_barrier(previous.r_m, problem, self.sigma1, self.sigma2, self.barrier_floor_m)
-            + input_cost(state.last_force_n, problem, R)
+            + u_cost
         ) / m**2
-        scale = np.sqrt(1.0 + xi @ xi)
+        scale = math.sqrt(1.0 + float(xi @ xi))
         adaptive = adapt(
             state.adaptive,
             xi / scale,
             theta / scale,
-            observation.t_s - previous.t_s,
+            dt_s,
             self.cl,
-            np.full(N_WEIGHTS, self.gain),
+            self.gain,
             self.integrator,
+            (self.w_min, self.w_max),
         )
-        weights = np.clip(adaptive.weights, self.w_min, self.w_max)
-        return (
-            AdaptiveState(adaptive.eta1, adaptive.eta2, weights),
-            float(state.adaptive.weights @ xi + theta),
-            d_hat,
-        )
+        return adaptive, float(state.adaptive.weights @ xi) + theta
 
     def step(
         self, state: CriticState, observation: Observation, problem: GuidanceProblem
     ) -> tuple[CriticState, Array, StepInfo]:
-        adaptive, residual, d_hat = self._learn(state, observation, problem)
-        R = np.array(self.r_weights)
-        t_go = time_to_go_s(problem, observation.t_s, self.t_go_floor_s)
-        _, jac, dpsi_dt = critic_regressor(observation, problem, t_go, R, self.y_c)
-        m = observation.mass_kg
-        dv_dv = m**2 * (jac[:, 2:].T @ adaptive.weights)
-        force, _ = control_from_gradient(dv_dv, m, problem, R)  # eq. (23)
-        info = StepInfo(adaptive.weights.copy(), residual, d_hat)
-        return CriticState(adaptive, observation, force, (jac, dpsi_dt)), force, info
+        T = time_to_go_s(problem, observation.t_s, self.t_go_floor_s)
+        errors, ratios, T2, m2 = _regressor_inputs(observation, problem, T, self.y_c)
+        acx, acz = ratios[2], ratios[3]
+        d_hat = disturbance_components(state.previous, observation, state.last_force_n, problem)
+        fx_max, fz_max = problem.fx_max_n, problem.fz_max_n
+        residual: float | None = None
+        previous, regressor = state.previous, state.previous_regressor
+        if previous is None or regressor is None:
+            adaptive = state.adaptive
+            atanh_v, log1m_v2 = atanh_log1m_sq((acx, acz))
+        else:
+            # one numpy call each for the regressor's atanh/log terms and those of U(u_prev)
+            last_x, last_z = state.last_force_n.tolist()
+            sx, sz = box_ratio(last_x, fx_max), box_ratio(last_z, fz_max)
+            atanh_v, log1m_v2 = atanh_log1m_sq((acx, acz, sx, sz))
+            Rx, Rz = self.r_weights
+            u_cost = input_cost_from(sx, sz, atanh_v[2:], log1m_v2[2:], fx_max, fz_max, Rx, Rz)
+            adaptive, residual = self._learn(
+                state,
+                previous,
+                regressor,
+                problem,
+                observation.t_s - previous.t_s,
+                d_hat,
+                (last_x, last_z),
+                u_cost,
+            )
+        x, z = _regressor_axes(
+            observation, problem, T, self.r_weights, self.y_c, errors, ratios, T2, m2,
+            atanh_v, log1m_v2,
+        )  # fmt: skip
+        # eq. (23) on dV/dv = m^2 W^T dpsi/dv: only the saturation rows depend on v
+        w_xa, _, w_za, _ = adaptive.weights.tolist()
+        ux, uz, _, _ = saturated_control(
+            m2 * (x[3] * w_xa),
+            m2 * (z[3] * w_za),
+            observation.mass_kg,
+            fx_max,
+            fz_max,
+            self.r_weights[0],
+            self.r_weights[1],
+        )
+        force = np.array([ux, uz])
+        here = (_jacobian(x, z), np.array([x[5], x[6], z[5], z[6]]))
+        info = StepInfo(adaptive.weights.copy(), residual, np.array(d_hat))
+        return CriticState(adaptive, observation, force, here), force, info

@@ -27,6 +27,23 @@ def zero_effort_errors(
     return zem, zev
 
 
+def zero_effort_components(
+    observation: Observation, problem: GuidanceProblem, t_go_s: float
+) -> tuple[float, float, float, float]:
+    """``zero_effort_errors`` as plain floats (ZEM_x, ZEM_z, ZEV_x, ZEV_z), for the per-step
+    laws: same formulas with g = (0, -g0) written out."""
+    rx, rz = observation.r_m.tolist()
+    vx, vz = observation.v_m_s.tolist()
+    gz = -problem.gravity_m_s2
+    T = t_go_s
+    return (
+        problem.target_x_m - (rx + vx * T),
+        problem.zf_m - (rz + vz * T + 0.5 * gz * T**2),
+        -vx,
+        -(vz + gz * T),
+    )
+
+
 @dataclass(frozen=True)
 class ZemZevState:
     pass
