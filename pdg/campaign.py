@@ -400,9 +400,9 @@ def format_summary(summary: dict[str, Any]) -> str:
 
 def write_campaign_figures(records: Sequence[Record], out_dir: Path, law: str) -> list[Path]:
     """Histograms of miss, speed, fuel ratio and cone margin, and rx0/vx0 coloured by outcome."""
-    from pdg.plots import _pyplot
+    from pdg.plots import pyplot
 
-    plt = _pyplot()
+    plt = pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     population = [r for r in records if r["feasible"] is not False]
     paths: list[Path] = []

@@ -89,9 +89,9 @@ def run(config: CompareConfig) -> int:
 
 
 def _plot(per_law: dict[str, list[Record]], path: Path) -> None:
-    from pdg.plots import _pyplot
+    from pdg.plots import pyplot
 
-    plt = _pyplot()
+    plt = pyplot()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(1, 3, figsize=(13, 4), sharey=True)
     for law, records in per_law.items():

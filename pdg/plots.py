@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -12,7 +13,8 @@ from sim_vehicle.outcome import Trajectory
 from sim_vehicle.scenario import Scenario
 
 
-def _pyplot():  # type: ignore[no-untyped-def]
+def pyplot() -> Any:
+    """matplotlib.pyplot on the Agg backend, or a clear error when matplotlib is missing."""
     try:
         import matplotlib
 
@@ -32,7 +34,7 @@ def write_case_figures(
     out_dir: Path,
 ) -> list[Path]:
     """Write the figure set (five PNGs, four without weights) for one case; returns paths."""
-    plt = _pyplot()
+    plt = pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     mission, vehicle = scenario.mission, scenario.vehicle
     stem = f"case{case_id}_{law}"
