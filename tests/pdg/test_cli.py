@@ -9,26 +9,17 @@ from pathlib import Path
 
 import pytest
 
+from tests.scenario_text import PAPER_VEHICLE_AND_MISSION
+
 REQUIRED_FIELDS = {
     "case", "ic", "law", "seed", "landed", "crashed", "miss_m", "touchdown_speed_m_s",
     "vx_f_m_s", "vz_f_m_s", "fuel_kg", "min_glide_slope_margin_m", "max_abs_fx_n",
     "max_abs_fz_n", "fx_saturated_s", "fz_saturated_s", "wall_s",
 }  # fmt: skip
 
-SMALL = """
-[vehicle]
-wet_mass_kg = 56000.0
-propellant_kg = 16000.0
-isp_s = 360.0
-fx_max_n = 2.0e6
-fz_max_n = 0.5e6
-
-[mission]
-tf_s = 50.0
-zf_m = 0.5
-glide_slope_deg = 60.0
-gravity_m_s2 = 3.7114
-
+SMALL = (
+    PAPER_VEHICLE_AND_MISSION
+    + """
 [[cases]]
 id = 7
 name = "two points"
@@ -37,6 +28,7 @@ initial_states = [
   { rx_m = -2000.0, rz_m = 1800.0, vx_m_s = 100.0, vz_m_s = -75.0 },
 ]
 """
+)
 
 
 def pdg(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:

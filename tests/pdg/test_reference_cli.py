@@ -9,25 +9,16 @@ from pathlib import Path
 
 import pytest
 
+from tests.scenario_text import PAPER_VEHICLE_AND_MISSION
+
 REQUIRED_FIELDS = {
     "case", "ic", "fuel_kg", "status", "solve_s", "nodes", "iterations", "rx0_m", "rz0_m",
     "vx0_m_s", "vz0_m_s", "lower_bound_kg", "resim_miss_m", "resim_landed",
 }  # fmt: skip
 
-SMALL = """
-[vehicle]
-wet_mass_kg = 56000.0
-propellant_kg = 16000.0
-isp_s = 360.0
-fx_max_n = 2.0e6
-fz_max_n = 0.5e6
-
-[mission]
-tf_s = 50.0
-zf_m = 0.5
-glide_slope_deg = 60.0
-gravity_m_s2 = 3.7114
-
+SMALL = (
+    PAPER_VEHICLE_AND_MISSION
+    + """
 [[cases]]
 id = 2
 name = "one paper IC and one that cannot land"
@@ -36,6 +27,7 @@ initial_states = [
   { rx_m = 3000.0, rz_m = 200.0, vx_m_s = 0.0, vz_m_s = -150.0 },
 ]
 """
+)
 
 
 def pdg(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:

@@ -10,6 +10,7 @@ import pytest
 
 from pdg.errors import ConfigError, PdgError
 from sim_vehicle.scenario import load_scenario
+from tests.scenario_text import PAPER_VEHICLE_AND_MISSION
 
 # ---------------------------------------------------------------------------------------------
 # The paper's scenario
@@ -79,19 +80,9 @@ def test_unknown_case_id() -> None:
 # Bad files
 # ---------------------------------------------------------------------------------------------
 
-BASE = """\
-[vehicle]
-wet_mass_kg = 56000.0
-propellant_kg = 16000.0
-isp_s = 360.0
-fx_max_n = 2.0e6
-fz_max_n = 0.5e6
-
-[mission]
-tf_s = 50.0
-zf_m = 0.5
-glide_slope_deg = 60.0
-gravity_m_s2 = 3.7114
+BASE = (
+    PAPER_VEHICLE_AND_MISSION
+    + """\
 dt_s = 0.1
 substeps = 10
 
@@ -110,6 +101,7 @@ rz_m = 1500.0
 vx_m_s = 100.0
 vz_m_s = -75.0
 """
+)
 
 
 def _edit(text: str, old: str, new: str) -> str:
