@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -25,6 +23,7 @@ from pdg.errors import ConfigError
 from sim_vehicle.dispersion import Dispersion, dispersion_rng, draw
 from sim_vehicle.outcome import Outcome
 from sim_vehicle.scenario import InitialState, load_scenario
+from tests.pdg_command import pdg
 
 BASE = load_scenario()
 PARAMETERS = (
@@ -247,12 +246,9 @@ def test_wilson_interval() -> None:
 
 @pytest.mark.timeout(90)
 def test_command_writes_json_and_plots(tmp_path: Path) -> None:
-    done = subprocess.run(
-        [
-            sys.executable, "-m", "pdg.cli", "campaign", "--draws", "2", "--workers", "1",
-            "--seed", "2", "--no-reference", "--json", "-", "--plots", str(tmp_path),
-        ],
-        capture_output=True, text=True, timeout=80,
+    done = pdg(
+        "campaign", "--draws", "2", "--workers", "1", "--seed", "2", "--no-reference",
+        "--json", "-", "--plots", str(tmp_path), timeout=80,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
     document = json.loads(done.stdout)  # stdout holds nothing but the JSON
@@ -271,9 +267,6 @@ def test_command_writes_json_and_plots(tmp_path: Path) -> None:
 
 
 def test_command_rejects_a_bad_draw_count() -> None:
-    done = subprocess.run(
-        [sys.executable, "-m", "pdg.cli", "campaign", "--draws", "0"],
-        capture_output=True, text=True, timeout=30,
-    )  # fmt: skip
+    done = pdg("campaign", "--draws", "0", timeout=30)
     assert done.returncode == 2
     assert "draws" in done.stderr

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from tests.pdg_command import pdg
 from tests.scenario_text import PAPER_VEHICLE_AND_MISSION
 
 REQUIRED_FIELDS = {
@@ -28,12 +27,6 @@ initial_states = [
 ]
 """
 )
-
-
-def pdg(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "pdg.cli", *args], capture_output=True, text=True, timeout=timeout
-    )
 
 
 @pytest.fixture
