@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import sys
@@ -255,6 +256,11 @@ def main(argv: list[str] | None = None) -> int:
     # zenoh delivers each sample on its own thread, which must take the GIL: the default 5 ms
     # switch interval would add up to 5 ms of latency per frame under load.
     sys.setswitchinterval(2e-4)
+    # A full collection of the start-up heap (numpy, zenoh, the generated dialect) stalls the
+    # loop for tens of ms, which at speed 10 is several control samples: keep what start-up
+    # made out of the collector and collect the young generation less often.
+    gc.freeze()
+    gc.set_threshold(50_000, 20, 100)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO)
     try:
         if args.command == "simulate":

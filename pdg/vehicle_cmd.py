@@ -16,7 +16,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from pdg import links  # --- link faults ---
+from pdg import links
 from pdg.closed_loop import ic_rng
 from pdg.links import LinkOptions, vehicle_codec, vehicle_transport
 from pdg.service_cmd import install_stop_handlers
@@ -24,9 +24,10 @@ from protocol.link import MavlinkLink
 from protocol.zenoh_transport import open_session
 from service.guidance import DEFAULT_LAW
 from sim_vehicle.failsafe import FailsafeConfig
+from sim_vehicle.fleet import can_fly_together, fly_fleet
 from sim_vehicle.ground import GroundStation, ground_params
 from sim_vehicle.runtime import VehicleConfig, VehicleRuntime, write_summary
-from sim_vehicle.scenario import Scenario, load_scenario
+from sim_vehicle.scenario import InitialState, Scenario, load_scenario
 from sim_vehicle.tlog import TlogWriter
 
 log = logging.getLogger(__name__)
@@ -75,22 +76,60 @@ def ground_station(
     return GroundStation(system_id, bind, (host, port + ic), params=params)
 
 
-# --- link faults (protocol.faults) ---
 def link_fault_rng(config: VehicleRunConfig, ic: int) -> np.random.Generator:
     """Vehicle ``ic``'s own fault stream, apart from its dynamics' ``ic_rng``."""
     return np.random.default_rng([config.seed, config.case_id, ic, 7])
 
 
-# --- end link faults ---
+@dataclass
+class Flight:
+    """One vehicle of a run: its runtime, and what its summary gets when it ends."""
+
+    config: VehicleRunConfig
+    initial: InitialState
+    runtime: VehicleRuntime
+    ground: GroundStation | None
+    started_s: float
+
+    def finish(self) -> dict[str, Any]:
+        """Write the vehicle's JSON summary and trajectory; return the summary."""
+        config, runtime = self.config, self.runtime
+        summary = runtime.summary(runtime.error)
+        if self.ground is not None:
+            summary["ground"] = self.ground.counters.as_dict()
+        link_faults = links.link_fault_summary(runtime.link.transport)
+        if link_faults is not None:
+            summary["link_faults"] = link_faults
+        summary.update(
+            law=config.law_label,
+            rx0_m=self.initial.rx_m,
+            rz0_m=self.initial.rz_m,
+            vx0_m_s=self.initial.vx_m_s,
+            vz0_m_s=self.initial.vz_m_s,
+            wall_s=time.perf_counter() - self.started_s,
+        )
+        write_summary(summary, config.out_dir / f"{runtime.config.name}.json")
+        tr = runtime.lander.trajectory()
+        np.savez(
+            config.out_dir / f"{runtime.config.name}.npz",
+            t_s=tr.t_s,
+            r_m=tr.r_m,
+            v_m_s=tr.v_m_s,
+            mass_kg=tr.mass_kg,
+            force_n=tr.force_n,
+        )
+        return summary
 
 
-def fly_one(
+def open_flight(
+    stack: contextlib.ExitStack,
     config: VehicleRunConfig,
     scenario: Scenario,
     ic: int,
     session: Any,
-    stop: threading.Event,
-) -> dict[str, Any]:
+    start_phase_s: float = 0.0,
+) -> Flight:
+    """Open vehicle ``ic``'s tlog, transport and ground endpoint on ``stack``."""
     name = vehicle_name(config.name_prefix, config.case_id, ic)
     system_id = config.first_system_id + ic
     vc = VehicleConfig(
@@ -103,79 +142,61 @@ def fly_one(
         speed=config.speed,
         lockstep_timeout_s=config.lockstep_timeout_s,
         start_timeout_s=config.start_timeout_s,
+        start_phase_s=start_phase_s,
         failsafe=FailsafeConfig(config.hold_s),
         out_dir=config.out_dir,
     )
     initial = scenario.case(config.case_id).initial_states[ic]
-    rng = ic_rng(config.seed, config.case_id, ic)
-    start = time.perf_counter()
-    with (
-        TlogWriter(config.out_dir / f"{name}.tlog") as tlog,
-        vehicle_transport(config.link, name, session) as transport,
-        ground_station(config, scenario, ic, system_id) as ground,
-    ):
-        link = MavlinkLink(transport, vehicle_codec(config.link, system_id), tlog.write)
-        # --- link faults: downlink on what the vehicle sends, uplink on what it receives. The
-        # wrapper owns nothing but ``transport``, which its own ``with`` closes. Outages are on
-        # wall seconds since here: the sim clock is not visible at the transport. ---
-        link.transport = links.with_link_faults(config.link, transport, link_fault_rng(config, ic))
-        # --- end link faults ---
-        runtime = VehicleRuntime(
-            vc, scenario, initial, link, rng, after_sample=tlog.flush, ground=ground
-        )
-        summary = runtime.run(stop)
-    if ground is not None:
-        summary["ground"] = ground.counters.as_dict()
-    link_faults = links.link_fault_summary(link.transport)  # --- link faults ---
-    if link_faults is not None:
-        summary["link_faults"] = link_faults
-    summary.update(
-        law=config.law_label,
-        rx0_m=initial.rx_m,
-        rz0_m=initial.rz_m,
-        vx0_m_s=initial.vx_m_s,
-        vz0_m_s=initial.vz_m_s,
-        wall_s=time.perf_counter() - start,
+    started = time.perf_counter()
+    tlog = stack.enter_context(TlogWriter(config.out_dir / f"{name}.tlog"))
+    transport = vehicle_transport(config.link, name, session)
+    stack.enter_context(transport)
+    ground = stack.enter_context(ground_station(config, scenario, ic, system_id))
+    # downlink faults on what the vehicle sends, uplink on what it receives; the wrapper owns
+    # only ``transport``, which the stack closes. Outages count wall seconds from here.
+    faulty = links.with_link_faults(config.link, transport, link_fault_rng(config, ic))
+    link = MavlinkLink(faulty, vehicle_codec(config.link, system_id), tlog.write)
+    runtime = VehicleRuntime(
+        vc,
+        scenario,
+        initial,
+        link,
+        ic_rng(config.seed, config.case_id, ic),
+        after_sample=tlog.flush,
+        ground=ground,
     )
-    write_summary(summary, config.out_dir / f"{name}.json")
-    tr = runtime.lander.trajectory()
-    np.savez(
-        config.out_dir / f"{name}.npz",
-        t_s=tr.t_s,
-        r_m=tr.r_m,
-        v_m_s=tr.v_m_s,
-        mass_kg=tr.mass_kg,
-        force_n=tr.force_n,
-    )
-    return summary
+    return Flight(config, initial, runtime, ground, started)
 
 
 def fly_all(config: VehicleRunConfig, stop: threading.Event) -> list[dict[str, Any]]:
+    """Fly every IC of the run: one thread for all when their transports allow (zenoh), else
+    a thread each (UDP). Returns the summaries in IC order."""
     scenario = load_scenario(config.scenario_path)
     if not config.disturbance:
         scenario = replace(scenario, disturbance=scenario.disturbance.off)
     n = len(scenario.case(config.case_id).initial_states)
     ics = config.ics if config.ics is not None else tuple(range(n))
-    results: dict[int, dict[str, Any]] = {}
     with contextlib.ExitStack() as stack:
         session = None
         if config.link.transport == "zenoh":
             session = open_session(config.link.zenoh("vehicle"))
             stack.callback(session.close)
-
-        def worker(ic: int) -> None:
-            try:
-                results[ic] = fly_one(config, scenario, ic, session, stop)
-            except Exception as err:  # reported in the summary, never lost
-                log.exception("vehicle ic %d failed", ic)
-                results[ic] = {"case": config.case_id, "ic": ic, "error": repr(err)}
-
-        threads = [threading.Thread(target=worker, args=(ic,), daemon=True) for ic in ics]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-    return [results[ic] for ic in ics]
+        # realtime: the vehicles' samples are spread evenly over one sample period
+        period = scenario.mission.dt_s / config.speed if config.mode == "realtime" else 0.0
+        flights = [
+            open_flight(stack, config, scenario, ic, session, period * k / len(ics))
+            for k, ic in enumerate(ics)
+        ]
+        runtimes = [f.runtime for f in flights]
+        if can_fly_together(runtimes):
+            fly_fleet(runtimes, stop)
+        else:
+            threads = [threading.Thread(target=r.run, args=(stop,), daemon=True) for r in runtimes]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+        return [f.finish() for f in flights]
 
 
 def run(config: VehicleRunConfig, stop: threading.Event | None = None) -> int:

@@ -491,6 +491,18 @@ class FaultyTransport(Closing):
             with self._lock:
                 self._recv.offer(datagram.payload, datagram.peer, self._clock())
 
+    def set_notify(self, callback: Callable[[], None] | None) -> None:
+        """Call ``callback`` whenever the inner transport queues a frame (it must notify)."""
+        self.inner.set_notify(callback)  # type: ignore[attr-defined]
+
+    def seconds_to_next_event(self) -> float | None:
+        """Seconds until a delayed frame (either way) falls due; ``None`` when none is held."""
+        with self._lock:
+            events = [
+                e for e in (self._send.next_event(), self._recv.next_event()) if e is not None
+            ]
+            return None if not events else min(events) - self._clock()
+
     def _flush_sends(self, now: float) -> None:
         for payload, peer in self._send.due(now):
             self.inner.send(payload, peer)

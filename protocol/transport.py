@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import queue
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Protocol, Self
@@ -47,26 +48,31 @@ class Transport(Protocol):
 class BoundedInbox:
     """A bounded queue that drops the oldest frame when full and counts the drops.
 
-    Transport callbacks hand frames here and return at once: they never block.
+    Transport callbacks hand frames here and return at once: they never block. ``notify``,
+    when set, is called after each frame is queued (it too must only enqueue and return).
     """
 
     def __init__(self, capacity: int = 4096) -> None:
         self._queue: queue.Queue[Datagram] = queue.Queue(maxsize=capacity)
         self._lock = threading.Lock()
         self.dropped = 0
+        self.notify: Callable[[], None] | None = None
 
     def put(self, datagram: Datagram) -> None:
         with self._lock:
             while True:
                 try:
                     self._queue.put_nowait(datagram)
-                    return
+                    break
                 except queue.Full:
                     try:
                         self._queue.get_nowait()
                         self.dropped += 1
                     except queue.Empty:
                         pass
+        notify = self.notify
+        if notify is not None:
+            notify()
 
     def get(self, timeout_s: float) -> Datagram:
         try:
@@ -115,6 +121,10 @@ class MemoryTransport(Closing):
         if self._closed:
             raise TransportClosed(self.name)
         return self._inbox.get(timeout_s)
+
+    def set_notify(self, callback: Callable[[], None] | None) -> None:
+        """Call ``callback`` whenever a frame is queued here (see :mod:`sim_vehicle.fleet`)."""
+        self._inbox.notify = callback
 
     def close(self) -> None:
         self._closed = True

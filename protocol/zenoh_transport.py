@@ -122,7 +122,7 @@ class _MatchWatch:
 
     def __init__(self, publisher: Any) -> None:
         self.event = threading.Event()
-        self.listener = publisher.declare_matching_listener(self._on_status)
+        self.listener = publisher.declare_matching_listener(direct_callback(self._on_status))
         status: Any = publisher.matching_status  # a MatchingStatus object (the stub says bool)
         if status.matching:
             self.event.set()
@@ -167,6 +167,10 @@ class _ZenohEndpoint(Closing):
         if self._closed:
             raise TransportClosed("zenoh endpoint closed")
         return self._inbox.get(timeout_s)
+
+    def set_notify(self, callback: Callable[[], None] | None) -> None:
+        """Call ``callback`` (on zenoh's thread) whenever a frame is queued here."""
+        self._inbox.notify = callback
 
     def _enqueue(self, peer: str, sample: zenoh.Sample) -> None:
         """Runs on a zenoh thread: copy and enqueue, nothing else."""

@@ -11,6 +11,7 @@ reason and reported with STATUSTEXT.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import Counter
@@ -39,6 +40,9 @@ log = logging.getLogger(__name__)
 
 MAV_SEVERITY_WARNING = 4
 STATUS_INTERVAL_S = 1.0
+MAX_BATCH = 1024
+"""At most this many queued messages are taken in at once (and searched for superseded
+states)."""
 
 
 @dataclass
@@ -53,6 +57,7 @@ class Peer:
     last_request_s: float = -1e9
     last_diag_s: float = -1e9
     rejections: Counter[str] = field(default_factory=Counter)
+    superseded: int = 0  # states skipped because a newer one was already queued
 
 
 class GuidanceServer:
@@ -74,19 +79,48 @@ class GuidanceServer:
         while not stop.is_set():
             self._heartbeat()
             try:
-                rx = self.link.recv(poll_s)
-            except TransportTimeout:
-                continue
+                batch = self._receive_batch(poll_s)
             except Exception:
                 self.errors["transport"] += 1
                 log.exception("transport error")
                 continue
-            try:
-                self.handle(rx)
-            except Exception:  # never let one message take the service down
-                self.errors["handler"] += 1
-                log.exception("error handling %s from %s", type(rx.message).__name__, rx.peer)
+            for rx in self._superseding(batch):
+                try:
+                    self.handle(rx)
+                except Exception:  # never let one message take the service down
+                    self.errors["handler"] += 1
+                    log.exception("error handling %s from %s", type(rx.message).__name__, rx.peer)
         log.info("guidance service stopping: %s", self.stats())
+
+    def _receive_batch(self, poll_s: float) -> list[Received]:
+        """The next message (waiting up to ``poll_s``) and whatever else is already queued."""
+        try:
+            batch = [self.link.recv(poll_s)]
+        except TransportTimeout:
+            return []
+        while len(batch) < MAX_BATCH:
+            try:
+                batch.append(self.link.recv(0.0))
+            except TransportTimeout:
+                break
+        return batch
+
+    def _superseding(self, batch: list[Received]) -> list[Received]:
+        """``batch`` without the states that a newer state of the same vehicle, queued with
+        them, supersedes: a service that fell behind answers the freshest state, not a backlog.
+        Each dropped state is counted as ``superseded`` for its vehicle."""
+        newest: dict[str, float] = {}
+        for rx in batch:
+            if isinstance(rx.message, VehicleState):
+                newest[rx.peer] = max(newest.get(rx.peer, -math.inf), rx.message.time_s)
+        kept = []
+        for rx in batch:
+            msg = rx.message
+            if isinstance(msg, VehicleState) and msg.time_s < newest[rx.peer]:
+                self._peer(rx).superseded += 1
+                continue
+            kept.append(rx)
+        return kept
 
     def _heartbeat(self) -> None:
         now = self._clock()
@@ -175,6 +209,7 @@ class GuidanceServer:
             "vehicles": len(self.peers),
             "setpoints": sum(p.session.setpoints_sent for p in self.peers.values() if p.session),
             "rejections": {p.name: dict(p.rejections) for p in self.peers.values()},
+            "superseded": sum(p.superseded for p in self.peers.values()),
             "decode_rejections": dict(self.link.rejections),
             "errors": dict(self.errors),
         }

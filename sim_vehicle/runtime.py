@@ -4,7 +4,11 @@ Lockstep (like PX4 SITL lockstep): publish state k, wait up to ``lockstep_timeou
 setpoint that answers k, apply it, step. Realtime: the sim clock is paced to the wall clock
 times ``speed``; each setpoint applies from the sub-step in which it arrives (zero-order hold).
 When setpoints go stale the failsafe holds the last one for ``hold_s``, then flies the onboard
-fallback law (ZEM/ZEV); both transitions are logged and sent as STATUSTEXT.
+fallback law (ZEM/ZEV behind the glide-slope filter); both transitions are logged and sent as
+STATUSTEXT.
+
+The runtime is event driven (``start``, ``on_message``, ``on_timer``, ``next_deadline``), so
+one thread can fly a whole fleet (:mod:`sim_vehicle.fleet`); ``run`` is the loop for one.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
@@ -36,14 +41,18 @@ from protocol.messages import (
     StatusText,
     VehicleState,
 )
+from service.guidance.cone_filter import ZemZevCone
 from service.guidance.problem import Observation
-from service.guidance.zemzev import ZemZev
 from sim_vehicle.failsafe import FailsafeConfig, Mode, select_mode
 from sim_vehicle.lander import Lander
+from sim_vehicle.onboard_guard import OnboardGuard
 from sim_vehicle.scenario import InitialState, Scenario
 from sim_vehicle.telemetry import NavSample
 
 log = logging.getLogger(__name__)
+
+STOP_POLL_S = 0.1
+"""The single-vehicle loop looks at its stop event at least this often [s]."""
 
 MAV_SEVERITY_WARNING = 4
 MAV_SEVERITY_INFO = 6
@@ -60,12 +69,21 @@ class VehicleConfig:
     speed: float = 1.0
     lockstep_timeout_s: float = 1.0
     start_timeout_s: float = 30.0
+    start_phase_s: float = 0.0
+    """Realtime: wall seconds between MISSION_START and the first state (a fleet spreads its
+    vehicles' sample phases so that their states do not reach the service in one burst)."""
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
     out_dir: Path = Path("out")
 
     def __post_init__(self) -> None:
         if not (self.speed > 0 and math.isfinite(self.speed)):
             raise ValueError("speed must be a positive number")
+
+
+class Phase(Enum):
+    WAITING = "waiting"  # announcing, until MISSION_START
+    DESCENDING = "descending"
+    DONE = "done"
 
 
 class GroundHook(Protocol):
@@ -101,17 +119,28 @@ class VehicleRuntime:
         self._after_sample = after_sample
         self.lander = Lander(scenario.vehicle, scenario.mission, scenario.disturbance, initial, rng)
         self.announcement = announcement_of(scenario.vehicle, scenario.mission)
-        self._fallback = ZemZev()
+        self._fallback = ZemZevCone()
+        self._fallback_state: Any = None
+        self._fallback_cache: tuple[int, np.ndarray] | None = None
         self._problem = problem_of(self.announcement)
+        self._guard = OnboardGuard(self._problem)
         self._clock = clock
         self.counters = Counters()
         self.guidance_peer: str | None = None
         self._latest: Setpoint | None = None
         self._mode = Mode.FALLBACK
         self._started = False
-        self._started_descent = False
         self._aborted = False
         self.events: list[dict[str, Any]] = []
+        self.error: str | None = None
+        self._phase = Phase.WAITING
+        self._timer = math.inf
+        self._start_deadline = math.inf
+        self._last_beat = -math.inf
+        self._wall0 = 0.0
+        self._sample: NavSample | None = None
+        self._sample_start = 0.0
+        self._rows = np.zeros((scenario.mission.substeps, 2))
 
     # -- messages --------------------------------------------------------------------------
     def _event(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
@@ -171,16 +200,23 @@ class VehicleRuntime:
         return np.asarray(sp.value, dtype=float)
 
     def _fallback_force(self, sample: NavSample) -> np.ndarray:
-        obs = Observation(sample.time_s, sample.r_m, sample.v_m_s, sample.mass_kg)
-        _, force, _ = self._fallback.step(
-            self._fallback.reset(self._problem, obs), obs, self._problem
+        """The onboard law's thrust for ``sample``. Its state (the filter's disturbance
+        estimate) carries over consecutive fallback samples and restarts after guided ones."""
+        if self._fallback_cache is not None and self._fallback_cache[0] == sample.time_ms:
+            return self._fallback_cache[1]
+        obs = _observation(sample)
+        if self._fallback_state is None:
+            self._fallback_state = self._fallback.reset(self._problem, obs)
+        self._fallback_state, force, _ = self._fallback.step(
+            self._fallback_state, obs, self._problem
         )
+        self._fallback_cache = (sample.time_ms, force)
         return force
 
     def _command(self, sample: NavSample) -> np.ndarray:
         latest = None if self._latest is None else self._latest.time_s
         mode = select_mode(sample.time_s, latest, self.config.failsafe, self.scenario.mission.dt_s)
-        if mode is not self._mode and self._started_descent:
+        if mode is not self._mode and self._phase is Phase.DESCENDING:
             if mode is Mode.HOLD:
                 self._event("setpoints stale: holding the last setpoint", MAV_SEVERITY_WARNING)
             elif mode is Mode.FALLBACK:
@@ -188,10 +224,13 @@ class VehicleRuntime:
             else:
                 self._event("guidance setpoints restored")
         self._mode = mode
-        self.counters.modes[mode.value] += 1
         if mode is Mode.FALLBACK or self._latest is None:
             return self._fallback_force(sample)
-        return self._force_of(self._latest, sample)
+        self._fallback_state = None
+        force = self._force_of(self._latest, sample)
+        if self._latest.time_s < sample.time_s:  # flown past the state it answers
+            force = self._guard.guard(force, _observation(sample))
+        return force
 
     def _publish_state(self) -> NavSample:
         sample = self.lander.report()
@@ -203,91 +242,159 @@ class VehicleRuntime:
             self._ground.on_sample(state, self._mode.value)
         return sample
 
-    def _answers(self, sample: NavSample) -> Callable[[], bool]:
-        """True once the setpoint answering ``sample`` has arrived."""
-        return lambda: self._latest is not None and self._latest.time_s >= sample.time_s
+    # -- the event interface: the single-vehicle loop (``run``) and a fleet drive these --------
+    @property
+    def finished(self) -> bool:
+        return self._phase is Phase.DONE
 
-    def _drain(self, until: float, answered: Callable[[], bool]) -> None:
-        """Handle incoming messages until ``until`` (monotonic) or ``answered()`` holds.
+    def start(self) -> None:
+        """Begin: announce now and every second until MISSION_START arrives."""
+        now = self._clock()
+        self._start_deadline = now + self.config.start_timeout_s
+        self._announce()
+        self._timer = now + 1.0
 
-        Whatever is already queued is always handled, even when the deadline has passed, so a
-        vehicle running behind the wall clock still sees its setpoints.
-        """
-        while not answered():
-            remaining = max(until - self._clock(), 0.0)
-            try:
-                self._handle(self.link.recv(remaining))
-            except TransportTimeout:
-                return
+    def next_deadline(self) -> float | None:
+        """Monotonic time of the next timer (re-announce, setpoint timeout, sample end);
+        ``None`` once finished."""
+        return None if self._phase is Phase.DONE else self._timer
 
-    # -- phases ----------------------------------------------------------------------------
-    def _wait_for_start(self, stop: threading.Event) -> None:
-        deadline = self._clock() + self.config.start_timeout_s
-        while not self._started:
-            if stop.is_set():
-                raise RuntimeError("stopped before the mission started")
-            if self._clock() > deadline:
-                raise TimeoutError(
-                    f"no MISSION_START within {self.config.start_timeout_s} s: is the service up?"
+    def on_message(self, rx: Received) -> None:
+        if self._phase is Phase.DONE:
+            return
+        before = self._latest
+        self._handle(rx)
+        if self._phase is Phase.WAITING and self._started:
+            self._begin_descent()
+        elif self._phase is Phase.DESCENDING:
+            if self._aborted:
+                self._finish()
+            elif self._latest is not before and self._sample is not None:
+                self._on_fresh_setpoint(self._sample)
+
+    def on_timer(self) -> None:
+        """Act on the timer if it is due (early calls do nothing)."""
+        now = self._clock()
+        if self._phase is Phase.DONE or now < self._timer:
+            return
+        if self._phase is Phase.WAITING:
+            if now > self._start_deadline:
+                self.fail(
+                    f"TimeoutError: no MISSION_START within {self.config.start_timeout_s} s:"
+                    " is the service up?"
                 )
+                return
             self._announce()
             if self._ground is not None:
                 self._ground.poll()
-            self._drain(min(self._clock() + 1.0, deadline), lambda: self._started)
+            self._timer = min(now + 1.0, self._start_deadline + 1e-6)
+        elif self._sample is None:  # the start phase has passed
+            self._wall0 = now
+            self._publish_sample()
+        elif self.config.mode == "lockstep":  # no answer within the timeout: the failsafe flies
+            self._advance(self._command(self._sample))
+        else:
+            self._advance(self._rows)
 
-    def _descend(self, stop: threading.Event) -> None:
-        cfg = self.config
-        self._started_descent = True
-        self._event("descent started")
-        wall0 = self._clock()
-        last_beat = -math.inf
-        while not self.lander.done and not stop.is_set() and not self._aborted:
-            if self._clock() - last_beat >= 1.0:
-                self.link.send(Heartbeat(is_guidance=False, active=True), self.guidance_peer)
-                last_beat = self._clock()
-            sample = self._publish_state()
-            if cfg.mode == "lockstep":
-                self._drain(self._clock() + cfg.lockstep_timeout_s, self._answers(sample))
-                self.lander.step(self._command(sample))
-            else:
-                self.lander.step(self._realtime_forces(sample, wall0))
-            if self._after_sample is not None:
-                self._after_sample()
+    def stop(self, reason: str = "stopped") -> None:
+        """End the run now (a stop request): the summary says why."""
+        if self._phase is Phase.WAITING:
+            self.fail(f"RuntimeError: {reason} before the mission started")
+        elif self._phase is Phase.DESCENDING:
+            self._event(f"run {reason} at sample {self.lander.step_index}", MAV_SEVERITY_WARNING)
+            self._finish()
+
+    # -- phases ----------------------------------------------------------------------------
+    def fail(self, error: str) -> None:
+        """End the run with ``error`` in its summary."""
+        self.error = error
+        log.error("%s failed: %s", self.config.name, error)
+        self._phase = Phase.DONE
+
+    def _finish(self) -> None:
         if self._aborted:
             self._event("mission aborted by command", MAV_SEVERITY_WARNING)
+        self._phase = Phase.DONE
 
-    def _realtime_forces(self, sample: NavSample, wall0: float) -> np.ndarray:
-        """Forces per sub-step over one sample: each setpoint applies from the sub-step in
-        which it arrived (zero-order hold), the one before it until then."""
-        n = self.scenario.mission.substeps
+    def _begin_descent(self) -> None:
+        self._phase = Phase.DESCENDING
+        self._event("descent started")
+        if self.config.mode == "realtime" and self.config.start_phase_s > 0.0:
+            self._timer = self._clock() + self.config.start_phase_s
+            return
+        self._wall0 = self._clock()
+        self._publish_sample()
+
+    def _publish_sample(self) -> None:
+        """Publish state k and arm the timer that ends its wait (lockstep) or sample (realtime)."""
+        now = self._clock()
+        if now - self._last_beat >= 1.0:
+            self.link.send(Heartbeat(is_guidance=False, active=True), self.guidance_peer)
+            self._last_beat = now
+        sample = self._sample = self._publish_state()
+        if self.config.mode == "lockstep":
+            self._timer = now + self.config.lockstep_timeout_s
+            if self._answers(sample):
+                self._advance(self._command(sample))
+            return
         step_wall = self.scenario.mission.dt_s / self.config.speed
-        start = wall0 + self.lander.step_index * step_wall
-        end = start + step_wall
-        rows = np.empty((n, 2))
-        rows[:] = self._command(sample)
-        while True:
-            remaining = max(end - self._clock(), 0.0)
-            try:
-                rx = self.link.recv(remaining)
-            except TransportTimeout:
-                return rows
-            before = self._latest
-            self._handle(rx)
-            if self._latest is not before:
-                first = math.ceil((self._clock() - start) / (step_wall / n))
-                if first < n:
-                    rows[max(first, 0) :] = self._command(sample)
+        self._sample_start = self._wall0 + self.lander.step_index * step_wall
+        self._timer = self._sample_start + step_wall
+        self._rows = np.empty((self.scenario.mission.substeps, 2))
+        self._rows[:] = self._command(sample)
 
+    def _on_fresh_setpoint(self, sample: NavSample) -> None:
+        if self.config.mode == "lockstep":
+            if self._answers(sample):
+                self._advance(self._command(sample))
+            return
+        # realtime: the new setpoint applies from the sub-step in which it arrived (ZOH)
+        n = self.scenario.mission.substeps
+        sub_wall = self.scenario.mission.dt_s / self.config.speed / n
+        first = math.ceil((self._clock() - self._sample_start) / sub_wall)
+        if first < n:
+            self._rows[max(first, 0) :] = self._command(sample)
+
+    def _advance(self, force: np.ndarray) -> None:
+        """Fly the current sample with ``force`` and publish the next state, or finish."""
+        self.counters.modes[self._mode.value] += 1
+        if self._sample is not None:
+            self._guard.flown(
+                _observation(self._sample), force if force.ndim == 1 else force.mean(0)
+            )
+        self.lander.step(force)
+        if self._after_sample is not None:
+            self._after_sample()
+        if self.lander.done or self._aborted:
+            self._finish()
+        else:
+            self._publish_sample()
+
+    def _answers(self, sample: NavSample) -> bool:
+        """True once the setpoint answering ``sample`` has arrived."""
+        return self._latest is not None and self._latest.time_s >= sample.time_s
+
+    # -- the single-vehicle loop -----------------------------------------------------------
     def run(self, stop: threading.Event | None = None) -> dict[str, Any]:
+        """Fly to the end on this thread; returns the summary record (also after a failure)."""
         stop = stop or threading.Event()
-        error: str | None = None
         try:
-            self._wait_for_start(stop)
-            self._descend(stop)
+            self.start()
+            while not self.finished:
+                if stop.is_set():
+                    self.stop()
+                    break
+                deadline = self.next_deadline()
+                assert deadline is not None
+                try:  # whatever is queued is handled first, even past the deadline
+                    rx = self.link.recv(min(max(deadline - self._clock(), 0.0), STOP_POLL_S))
+                except TransportTimeout:
+                    self.on_timer()
+                    continue
+                self.on_message(rx)
         except Exception as err:  # the summary must still be written
-            error = f"{type(err).__name__}: {err}"
-            log.error("%s failed: %s", self.config.name, error)
-        return self.summary(error)
+            self.fail(f"{type(err).__name__}: {err}")
+        return self.summary(self.error)
 
     def summary(self, error: str | None) -> dict[str, Any]:
         cfg = self.config
@@ -301,11 +408,16 @@ class VehicleRuntime:
             "events": self.events,
             "failsafe_samples": dict(self.counters.modes),
             "counters": dict(self.counters.events),
+            "onboard_guard_interventions": self._guard.interventions,
             "decode_rejections": dict(self.link.rejections),
         }
         if self.lander.step_index > 0:
             record.update(self.lander.outcome().as_dict())
         return record
+
+
+def _observation(sample: NavSample) -> Observation:
+    return Observation(sample.time_s, sample.r_m, sample.v_m_s, sample.mass_kg)
 
 
 def write_summary(record: dict[str, Any], path: Path) -> None:

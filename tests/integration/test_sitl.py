@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import gc
+import sys
 import threading
 from pathlib import Path
 from typing import Any
@@ -65,6 +67,40 @@ def test_realtime_speed_1_lands(service_factory: Any, tmp_path: Path) -> None:
     modes = record["failsafe_samples"]
     assert modes.get("fallback", 0) <= 1  # only before the very first setpoint arrives
     svc.stop()
+
+
+@pytest.fixture
+def realtime_interpreter() -> Any:
+    """What ``pdg`` sets for its processes (see pdg.cli): a short GIL switch interval, since
+    zenoh's threads must take the GIL, and no collections of the start-up heap."""
+    switch, thresholds = sys.getswitchinterval(), gc.get_threshold()
+    sys.setswitchinterval(2e-4)
+    gc.freeze()
+    gc.set_threshold(50_000, 20, 100)
+    yield
+    gc.set_threshold(*thresholds)
+    gc.unfreeze()
+    sys.setswitchinterval(switch)
+
+
+@pytest.mark.timeout(180)
+def test_realtime_speed_10_lands_all_20_with_one_service(
+    service_factory: Any, tmp_path: Path, realtime_interpreter: Any
+) -> None:
+    svc = service_factory()
+    config = VehicleRunConfig(
+        case_id=1, mode="realtime", speed=10.0, out_dir=tmp_path, link=LinkOptions(port=svc.port)
+    )
+    flown = fly_all(config, threading.Event())  # one thread flies all 20 (sim_vehicle.fleet)
+    assert len(flown) == 20
+    for record in flown:
+        assert record.get("error") is None, record["error"]
+        assert record["landed"], record  # the full definition: cone, box, miss, speed
+        modes = record["failsafe_samples"]
+        assert sum(modes.values()) == 500
+        # the service guides: most samples fly a setpoint that answers them (72 % measured)
+        assert modes.get("guided", 0) >= 0.3 * 500, modes
+    assert svc.stop() < 1.0
 
 
 @pytest.mark.timeout(120)

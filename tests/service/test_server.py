@@ -142,3 +142,20 @@ def test_state_before_announcement_asks_for_it() -> None:
     rig.send(ANNOUNCEMENT)
     rig.send(state(0.1))
     assert [sp.time_s for sp in setpoints(rig.inbox())] == [0.1]  # guiding on the next sample
+
+
+@pytest.mark.timeout(30)
+def test_a_service_that_fell_behind_answers_the_freshest_state_only(started: Rig) -> None:
+    for k in range(3):  # three states of one vehicle queued before the service looks
+        started.vehicle.send(state(0.1 * k))
+    started.vehicle.send(state(0.05, rx=5.0))  # arrival order does not matter: the newest wins
+    batch = started.server._receive_batch(0.0)
+    assert len(batch) == 4
+    kept = started.server._superseding(batch)
+    assert [rx.message.time_s for rx in kept] == [0.2]  # type: ignore[union-attr]
+    assert started.server.peers[started.vehicle_name].superseded == 3
+    for rx in kept:
+        started.server.handle(rx)
+    (setpoint,) = [m for m in started.inbox() if isinstance(m, Setpoint)]
+    assert setpoint.time_s == 0.2
+    assert started.server.stats()["superseded"] == 3

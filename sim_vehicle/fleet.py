@@ -1,0 +1,132 @@
+"""One thread flies a whole fleet of SITL vehicles.
+
+Each vehicle's transport calls back when a frame is queued for it; the loop then drains only
+the vehicles that have something, and otherwise sleeps until the earliest timer of any vehicle
+(a sample end, a setpoint timeout, a re-announce, a delayed frame of a fault model). With one
+thread there is no contention for the GIL between vehicles, which with a thread per vehicle
+costs more than the vehicles' own physics once a few dozen fly in realtime.
+"""
+
+from __future__ import annotations
+
+import heapq
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from typing import Protocol
+
+from protocol.errors import TransportTimeout
+from sim_vehicle.runtime import STOP_POLL_S, VehicleRuntime
+
+
+class Notifying(Protocol):
+    """A transport that can call back when a frame is queued for it."""
+
+    def set_notify(self, callback: Callable[[], None] | None) -> None: ...
+
+
+def can_fly_together(runtimes: Sequence[VehicleRuntime]) -> bool:
+    """True when every vehicle's transport can notify (zenoh, in-memory, and their faulty
+    wrappers); a UDP socket cannot, and such vehicles fly a thread each."""
+    return all(callable(getattr(r.link.transport, "set_notify", None)) for r in runtimes)
+
+
+def _transport_hint(runtime: VehicleRuntime, now: float) -> float | None:
+    """When the transport itself next needs a look (a fault model's delayed frame)."""
+    hint = getattr(runtime.link.transport, "seconds_to_next_event", None)
+    if hint is None:
+        return None
+    seconds = hint()
+    return None if seconds is None else now + max(seconds, 0.0)
+
+
+def _guarded(runtime: VehicleRuntime, action: Callable[[], None]) -> None:
+    """One vehicle's failure ends that vehicle's run, never the fleet's."""
+    try:
+        action()
+    except Exception as err:
+        runtime.fail(f"{type(err).__name__}: {err}")
+
+
+def fly_fleet(
+    runtimes: Sequence[VehicleRuntime],
+    stop: threading.Event,
+    clock: Callable[[], float] = time.monotonic,
+) -> None:
+    """Fly every runtime to its end on this thread (their summaries are on the runtimes)."""
+    wake = threading.Event()
+    ready: deque[int] = deque()
+    for i, runtime in enumerate(runtimes):
+        transport: Notifying = runtime.link.transport  # type: ignore[assignment]
+
+        def notify(i: int = i) -> None:  # runs on a transport thread: enqueue and return
+            ready.append(i)
+            wake.set()
+
+        transport.set_notify(notify)
+    timers: list[tuple[float, int]] = []
+    armed: list[float | None] = [None] * len(runtimes)  # the live timer of each vehicle
+    done = [False] * len(runtimes)
+
+    def arm(i: int) -> None:
+        runtime = runtimes[i]
+        deadline = runtime.next_deadline()
+        if deadline is not None:
+            hint = _transport_hint(runtime, clock())
+            if hint is not None:
+                deadline = min(deadline, hint)
+        if deadline != armed[i]:
+            armed[i] = deadline
+            if deadline is not None:
+                heapq.heappush(timers, (deadline, i))
+
+    def drain(i: int) -> None:
+        runtime = runtimes[i]
+        while not runtime.finished:
+            try:
+                rx = runtime.link.recv(0.0)
+            except TransportTimeout:
+                return
+            runtime.on_message(rx)
+
+    def drain_guarded(i: int) -> None:
+        _guarded(runtimes[i], lambda: drain(i))
+
+    try:
+        for i, runtime in enumerate(runtimes):
+            _guarded(runtime, runtime.start)
+            arm(i)
+        active = len(runtimes)
+        while active:
+            if stop.is_set():
+                for runtime in runtimes:
+                    runtime.stop()
+                return
+            wake.clear()
+            touched: set[int] = set()
+            while ready:
+                i = ready.popleft()
+                if i not in touched:
+                    touched.add(i)
+                    drain_guarded(i)
+            now = clock()
+            while timers and timers[0][0] <= now:
+                deadline, i = heapq.heappop(timers)
+                if deadline != armed[i]:
+                    continue  # superseded by a later arm
+                armed[i] = None
+                drain_guarded(i)  # a fault model releases what fell due; queued ones first
+                _guarded(runtimes[i], runtimes[i].on_timer)
+                touched.add(i)
+            for i in touched:
+                arm(i)
+                if runtimes[i].finished and not done[i]:
+                    done[i] = True
+                    active -= 1
+            wait = (timers[0][0] - clock()) if timers else STOP_POLL_S
+            if wait > 0.0 and not ready:
+                wake.wait(min(wait, STOP_POLL_S))
+    finally:
+        for runtime in runtimes:
+            runtime.link.transport.set_notify(None)  # type: ignore[attr-defined]

@@ -1,0 +1,90 @@
+"""One thread flies many vehicles (sim_vehicle.fleet) against the real server, in memory."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+from pdg.closed_loop import ic_rng
+from pdg.simulate import SimulateConfig, run_cases
+from protocol.codec import Codec
+from protocol.link import MavlinkLink
+from protocol.transport import MemoryBus
+from service.config import ServiceConfig
+from service.server import GuidanceServer
+from sim_vehicle.fleet import can_fly_together, fly_fleet
+from sim_vehicle.runtime import VehicleConfig, VehicleRuntime
+from sim_vehicle.scenario import load_scenario
+
+SCENARIO = load_scenario()
+
+
+@pytest.fixture
+def bus() -> Iterator[MemoryBus]:
+    """A memory bus with the guidance server (zemzev) serving on its own thread."""
+    bus, stop = MemoryBus(), threading.Event()
+    server = GuidanceServer(
+        ServiceConfig(default_law="zemzev"), MavlinkLink(bus.endpoint(bus.SERVICE), Codec(250, 191))
+    )
+    serving = threading.Thread(target=server.serve, args=(stop, 0.01), daemon=True)
+    serving.start()
+    yield bus
+    stop.set()
+    serving.join(5.0)
+    assert not serving.is_alive()
+
+
+def runtime(bus: MemoryBus, ic: int, **config: Any) -> VehicleRuntime:
+    name = f"lander-c2-{ic:02d}"
+    return VehicleRuntime(
+        VehicleConfig(name=name, system_id=ic + 1, case_id=2, ic_index=ic, **config),
+        SCENARIO,
+        SCENARIO.case(2).initial_states[ic],
+        MavlinkLink(bus.endpoint(name), Codec(ic + 1, 1)),
+        ic_rng(0, 2, ic),
+    )
+
+
+@pytest.mark.timeout(120)
+def test_a_lockstep_fleet_on_one_thread_flies_exactly_as_simulate(bus: MemoryBus) -> None:
+    fleet = [runtime(bus, ic) for ic in range(4)]
+    assert can_fly_together(fleet)
+    fly_fleet(fleet, threading.Event())
+    expected = run_cases(SimulateConfig(law="zemzev", cases=(2,)), SCENARIO)[0].records
+    for rt, sim in zip(fleet, expected, strict=False):
+        summary = rt.summary(rt.error)
+        assert summary["error"] is None
+        assert summary["failsafe_samples"] == {"guided": 500}
+        for key in ("miss_m", "fuel_kg", "touchdown_speed_m_s", "min_glide_slope_margin_m"):
+            assert summary[key] == sim[key], key
+
+
+@pytest.mark.timeout(60)
+def test_one_vehicle_failing_does_not_stop_the_others(bus: MemoryBus) -> None:
+    lost = VehicleRuntime(  # nobody serves its key: it never gets MISSION_START
+        VehicleConfig(name="stray", start_timeout_s=0.3),
+        SCENARIO,
+        SCENARIO.case(2).initial_states[0],
+        MavlinkLink(MemoryBus().endpoint("stray"), Codec(9, 1)),
+        ic_rng(0, 2, 0),
+    )
+    flying = runtime(bus, 1)
+    fly_fleet([lost, flying], threading.Event())
+    assert lost.error is not None and "MISSION_START" in lost.error
+    assert flying.error is None
+    assert flying.summary(None)["precise"]
+
+
+@pytest.mark.timeout(60)
+def test_a_stop_request_ends_every_vehicle_of_the_fleet(bus: MemoryBus) -> None:
+    fleet = [runtime(bus, ic, mode="realtime", speed=1.0) for ic in range(3)]
+    stop = threading.Event()
+    threading.Timer(0.5, stop.set).start()
+    fly_fleet(fleet, stop)
+    for rt in fleet:
+        assert rt.finished
+        assert 0 < rt.lander.step_index < 20  # about 0.5 s of a 50 s descent at speed 1
+        assert any("stopped" in e["event"] for e in rt.events)
