@@ -73,7 +73,8 @@ def test_one_vehicle_failing_does_not_stop_the_others(bus: MemoryBus) -> None:
     )
     flying = runtime(bus, 1)
     fly_fleet([lost, flying], threading.Event())
-    assert lost.error is not None and "MISSION_START" in lost.error
+    assert lost.error is not None
+    assert "MISSION_START" in lost.error
     assert flying.error is None
     assert flying.summary(None)["precise"]
 

@@ -46,10 +46,12 @@ def test_a_harmless_setpoint_passes_unchanged() -> None:
 def test_the_disturbance_estimate_comes_from_what_was_flown() -> None:
     guard = OnboardGuard(PROBLEM)
     before = at(0.0, vx=5.0)
-    guard.flown(before, np.array([0.0, 0.0]))  # free fall over the sample
-    g = PROBLEM.gravity_m_s2
-    after = Observation(10.1, before.r_m, before.v_m_s + [0.0, -g * 0.1], 55000.0)
-    outward = np.array([PROBLEM.fx_max_n, 0.0])
-    free_fall = guard.guard(outward, after)
+    guard.flown(before, np.array([0.0, 0.0]))  # engine off over the sample
+    g, push = PROBLEM.gravity_m_s2, 0.5  # ... and the lander still gained 0.5 m/s^2 along x
+    after = Observation(10.1, before.r_m, before.v_m_s + np.array([push, -g]) * 0.1, 55000.0)
+    outward = np.array([0.2 * PROBLEM.fx_max_n, 0.0])
+    guarded = guard.guard(outward, after)
+    c, b, _ = ConeFilter().constraint(after, PROBLEM, np.array([push, 0.0]))
+    assert float(c @ guarded) >= b - 1e-6 * abs(b)  # the barrier with the estimated push
     naive = OnboardGuard(PROBLEM).guard(outward, after)  # no history: d_hat = 0
-    assert np.allclose(free_fall, naive)  # free fall explained by gravity alone: d_hat ~ 0
+    assert not np.allclose(guarded, naive)
