@@ -77,7 +77,6 @@ def _add_link_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--key-file", type=Path, help="MAVLink signing key (hex); or PDG_MAVLINK_KEY")
 
 
-# --- link faults (protocol.faults) ---
 def _add_fault_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("link faults (seeded by --seed; default: none)")
     g.add_argument("--loss", type=float, metavar="P", help="frame loss probability, both ways")
@@ -114,9 +113,6 @@ def _fault_options(args: argparse.Namespace) -> dict[str, object]:
     return {"uplink_faults": up, "downlink_faults": down}
 
 
-# --- end link faults ---
-
-
 def _link_options(args: argparse.Namespace) -> object:
     from pdg.links import LinkOptions
 
@@ -129,7 +125,7 @@ def _link_options(args: argparse.Namespace) -> object:
         port=args.port,
         udp_service=args.udp_service,
         key_file=args.key_file,
-        **_fault_options(args),  # type: ignore[arg-type]  # --- link faults ---
+        **_fault_options(args),  # type: ignore[arg-type]
     )
 
 
@@ -186,7 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="stream telemetry to a ground tool (MAVProxy, QGC, MAVSDK): IC i to PORT + i",
     )
     _add_link_args(p)
-    _add_fault_args(p)  # --- link faults ---
+    _add_fault_args(p)
 
     p = sub.add_parser("demo", help="service + one vehicle per IC over zenoh, no set-up needed")
     _add_vehicle_args(p)

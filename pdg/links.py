@@ -38,12 +38,10 @@ class LinkOptions:
     port: int = DEFAULT_EMBEDDED_PORT
     udp_service: tuple[str, int] = ("127.0.0.1", 14600)
     key_file: Path | None = None
-    # --- link faults (protocol.faults) ---
     uplink_faults: LinkFaults | None = None
     """Injected into what each vehicle receives (service to vehicle); ``None``: none."""
     downlink_faults: LinkFaults | None = None
     """Injected into what each vehicle sends (vehicle to service); ``None``: none."""
-    # --- end link faults ---
 
     def zenoh(self, role: Literal["service", "vehicle"]) -> ZenohConfig:
         if self.zenoh_config is not None:
@@ -84,7 +82,6 @@ def vehicle_codec(options: LinkOptions, system_id: int) -> Codec:
     return Codec(system_id, VEHICLE_COMPONENT_ID, options.signing(system_id % 256))
 
 
-# --- link faults (protocol.faults) ---
 def with_link_faults(
     options: LinkOptions,
     transport: Transport,
@@ -117,6 +114,3 @@ def link_fault_summary(transport: Transport) -> dict[str, dict[str, int]] | None
         return None
     counts = transport.counters.as_dict()
     return {"downlink": counts["send"], "uplink": counts["recv"]}
-
-
-# --- end link faults ---
