@@ -281,6 +281,23 @@ def _utf8_prefix(text: str, limit: int) -> bytes:
     return text.encode("utf-8")[:limit].decode("utf-8", "ignore").encode("utf-8")
 
 
+
+def split_frames(payload: bytes) -> list[bytes]:
+    """The MAVLink 2 frames packed back to back in one transport payload (as MAVLink over UDP
+    packs them), cut by the length each header declares. Whatever does not start with a whole
+    v2 header, or runs short, is returned as one last piece for the decoder to reject."""
+    frames, start, n = [], 0, len(payload)
+    while start < n:
+        if payload[start] != MAGIC_V2 or n - start < MIN_FRAME_LEN:
+            frames.append(payload[start:])
+            break
+        length = HEADER_LEN + payload[start + 1] + CRC_LEN
+        if payload[start + 2] & IFLAG_SIGNED:
+            length += SIGNATURE_BLOCK_LEN
+        frames.append(payload[start : start + length])
+        start += length
+    return frames
+
 class Codec:
     """Encodes domain messages as MAVLink 2 frames from ``system_id``/``component_id``, and
     decodes frames addressed to it.

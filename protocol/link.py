@@ -8,11 +8,11 @@ received whole can be mirrored into a tlog.
 from __future__ import annotations
 
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from protocol.codec import Assembler, Codec, Incoming
+from protocol.codec import Assembler, Codec, Incoming, split_frames
 from protocol.errors import DecodeError
 from protocol.messages import Message
 from protocol.transport import Transport
@@ -39,26 +39,44 @@ class MavlinkLink:
         self._on_frame = on_frame
         self._clock = clock
         self.rejections: Counter[str] = Counter()
+        self._pending: deque[tuple[str, bytes]] = deque()  # frames of a payload not yet read
 
     def send(self, message: Message, peer: str | None = None, target_system: int = 0) -> None:
-        for frame in self.codec.encode(message, target_system=target_system):
-            self.transport.send(frame, peer)
-            if self._on_frame is not None:
+        """Send ``message``: all its frames in one transport payload."""
+        frames = self.codec.encode(message, target_system=target_system)
+        self.transport.send(frames[0] if len(frames) == 1 else b"".join(frames), peer)
+        if self._on_frame is not None:
+            for frame in frames:
                 self._on_frame(frame)
 
     def recv(self, timeout_s: float) -> Received:
         """The next whole domain message; undecodable frames are counted and skipped."""
         deadline = self._clock() + timeout_s
         while True:
+            while self._pending:
+                peer, frame = self._pending.popleft()
+                received = self._take(peer, frame)
+                if received is not None:
+                    return received
             datagram = self.transport.recv(max(deadline - self._clock(), 0.0))
-            try:
-                decoded = self.codec.decode(datagram.payload)
-            except DecodeError as err:
-                self.rejections[err.reason] += 1
-                continue
-            if self._on_frame is not None:
-                self._on_frame(datagram.payload)
-            message = self._assembler.feed(decoded)
-            if message is not None:
-                return Received(datagram.peer, decoded.system_id, decoded.component_id, message)
-            # a half of a two-frame message: its other half is usually already queued
+            frames = split_frames(datagram.payload)
+            if len(frames) == 1:  # the usual case: no queue
+                received = self._take(datagram.peer, frames[0])
+                if received is not None:
+                    return received
+            else:
+                self._pending.extend((datagram.peer, f) for f in frames)
+
+    def _take(self, peer: str, frame: bytes) -> Received | None:
+        """Decode one frame; a whole message, or None (rejected, or half of a pair)."""
+        try:
+            decoded = self.codec.decode(frame)
+        except DecodeError as err:
+            self.rejections[err.reason] += 1
+            return None
+        if self._on_frame is not None:
+            self._on_frame(frame)
+        message = self._assembler.feed(decoded)
+        if message is None:
+            return None
+        return Received(peer, decoded.system_id, decoded.component_id, message)

@@ -110,8 +110,7 @@ def fly_fleet(
                 if i not in touched:
                     touched.add(i)
                     drain_guarded(i)
-            now = clock()
-            while timers and timers[0][0] <= now:
+            while timers and timers[0][0] <= clock():
                 deadline, i = heapq.heappop(timers)
                 if deadline != armed[i]:
                     continue  # superseded by a later arm
@@ -119,6 +118,10 @@ def fly_fleet(
                 drain_guarded(i)  # a fault model releases what fell due; queued ones first
                 _guarded(runtimes[i], runtimes[i].on_timer)
                 touched.add(i)
+                while ready:  # setpoints that came in meanwhile go before the next timer
+                    j = ready.popleft()
+                    touched.add(j)
+                    drain_guarded(j)
             for i in touched:
                 arm(i)
                 if runtimes[i].finished and not done[i]:

@@ -215,7 +215,10 @@ class VehicleRuntime:
 
     def _command(self, sample: NavSample) -> np.ndarray:
         latest = None if self._latest is None else self._latest.time_s
-        mode = select_mode(sample.time_s, latest, self.config.failsafe, self.scenario.mission.dt_s)
+        mission = self.scenario.mission
+        mode = select_mode(
+            sample.time_s, latest, self.config.failsafe, mission.dt_s, mission.tf_s - sample.time_s
+        )
         if mode is not self._mode and self._phase is Phase.DESCENDING:
             if mode is Mode.HOLD:
                 self._event("setpoints stale: holding the last setpoint", MAV_SEVERITY_WARNING)
