@@ -189,6 +189,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--law", default=DEFAULT_LAW, choices=sorted(LAWS))
     p.add_argument("--transport", choices=("zenoh", "udp"), default="zenoh")
     p.add_argument("--no-plots", action="store_true")
+    _add_fault_args(p)
+
+    p = sub.add_parser("fuzz", help="hostile input against the service's and vehicle's decoders")
+    p.add_argument("--count", type=int, default=100_000, help="hostile inputs per decoder")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", type=Path, help="write the report here too")
 
     p = sub.add_parser("compare", help="write docs/comparison.md: every law vs the fuel optimum")
     p.add_argument("--out", type=Path, default=Path("docs"), help="docs folder (default docs)")
@@ -320,8 +326,14 @@ def main(argv: list[str] | None = None) -> int:
                     scenario_path=args.scenario,
                     out_dir=args.out or Path("out/demo"),
                     plots=not args.no_plots,
+                    **_fault_options(args),  # type: ignore[arg-type]
                 )
             )
+        if args.command == "fuzz":
+            from pdg.fuzz import FuzzConfig
+            from pdg.fuzz import run as run_fuzz
+
+            return run_fuzz(FuzzConfig(count=args.count, seed=args.seed, json_path=args.json))
         if args.command == "compare":
             from pdg.compare import CompareConfig
             from pdg.compare import run as run_compare

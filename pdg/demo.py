@@ -16,15 +16,17 @@ import socket
 import subprocess
 import sys
 import threading
+from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from pdg.links import LinkOptions
 from pdg.records import format_case_table
 from pdg.vehicle_cmd import VehicleRunConfig, fly_all, vehicle_name
+from protocol.faults import LinkFaults
 from service.guidance import DEFAULT_LAW
 from sim_vehicle.outcome import Trajectory
 from sim_vehicle.scenario import load_scenario
@@ -42,6 +44,10 @@ class DemoConfig:
     out_dir: Path = Path("out/demo")
     plots: bool = True
     vehicle: VehicleRunConfig = field(default_factory=VehicleRunConfig)
+    uplink_faults: LinkFaults | None = None
+    """Injected into what each vehicle receives; ``None``: none (see protocol.faults)."""
+    downlink_faults: LinkFaults | None = None
+    """Injected into what each vehicle sends."""
 
 
 def free_port() -> int:
@@ -57,6 +63,15 @@ def service_command(config: DemoConfig, port: int, service_toml: Path) -> list[s
     return [*cmd, "--port", str(port)]
 
 
+def fault_totals(summaries: list[dict[str, Any]]) -> dict[str, dict[str, int]]:
+    """The vehicles' injected-fault counters summed per direction (empty: none injected)."""
+    totals: dict[str, Counter[str]] = {}
+    for summary in summaries:
+        for direction, counts in summary.get("link_faults", {}).items():
+            totals.setdefault(direction, Counter()).update(counts)
+    return {direction: dict(counts) for direction, counts in totals.items()}
+
+
 def run(config: DemoConfig) -> int:
     out = config.out_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -67,6 +82,8 @@ def run(config: DemoConfig) -> int:
         transport=config.transport,
         port=port,
         udp_service=("127.0.0.1", port),
+        uplink_faults=config.uplink_faults,
+        downlink_faults=config.downlink_faults,
     )
     vehicles = replace(
         config.vehicle,
@@ -104,6 +121,9 @@ def run(config: DemoConfig) -> int:
         print(format_case_table(config.case_id, case.name, records))
     for s in errors:
         print(f"vehicle {s.get('vehicle', s.get('ic'))}: {s['error']}", file=sys.stderr)
+    faults = fault_totals(summaries)
+    if faults:
+        print("injected link faults: " + json.dumps(faults))
     (out / "records.json").write_text(json.dumps(summaries, indent=1) + "\n")
     if config.plots and records:
         from pdg.plots import write_case_figures

@@ -281,7 +281,6 @@ def _utf8_prefix(text: str, limit: int) -> bytes:
     return text.encode("utf-8")[:limit].decode("utf-8", "ignore").encode("utf-8")
 
 
-
 def split_frames(payload: bytes) -> list[bytes]:
     """The MAVLink 2 frames packed back to back in one transport payload (as MAVLink over UDP
     packs them), cut by the length each header declares. Whatever does not start with a whole
@@ -297,6 +296,7 @@ def split_frames(payload: bytes) -> list[bytes]:
         frames.append(payload[start : start + length])
         start += length
     return frames
+
 
 class Codec:
     """Encodes domain messages as MAVLink 2 frames from ``system_id``/``component_id``, and

@@ -76,7 +76,10 @@ class MavlinkLink:
             return None
         if self._on_frame is not None:
             self._on_frame(frame)
+        evicted = self._assembler.evicted
         message = self._assembler.feed(decoded)
+        if self._assembler.evicted != evicted:  # a half whose partner never came
+            self.rejections["unpaired_half"] += self._assembler.evicted - evicted
         if message is None:
             return None
         return Received(peer, decoded.system_id, decoded.component_id, message)

@@ -40,6 +40,7 @@ class StateGate:
             np.max(np.abs(s.r_m)) > MAX_POSITION_M
             or np.max(np.abs(s.v_m_s)) > MAX_SPEED_M_S
             or not 0.0 < s.mass_kg <= 1.5 * a.wet_mass_kg
+            or not 0.0 <= s.propellant_kg <= s.mass_kg
             or not 0.0 <= s.time_s <= a.tf_s + a.dt_s
         ):
             return "envelope"

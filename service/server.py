@@ -141,6 +141,9 @@ class GuidanceServer:
     def handle(self, rx: Received) -> None:
         peer = self._peer(rx)
         msg = rx.message
+        if rx.system_id != peer.system_id:  # one vehicle name, one MAVLink system
+            self._reject(peer, "wrong_system")
+            return
         if isinstance(msg, VehicleState):
             self._on_state(peer, msg)
         elif isinstance(msg, Announcement):

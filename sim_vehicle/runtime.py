@@ -127,6 +127,7 @@ class VehicleRuntime:
         self._clock = clock
         self.counters = Counters()
         self.guidance_peer: str | None = None
+        self._guidance_system: int | None = None  # whose MISSION_START this vehicle accepted
         self._latest: Setpoint | None = None
         self._mode = Mode.FALLBACK
         self._started = False
@@ -153,10 +154,16 @@ class VehicleRuntime:
         self.link.send(Heartbeat(is_guidance=False, active=self._started), self.guidance_peer)
         self.link.send(self.announcement, self.guidance_peer)
 
-    def _handle(self, rx: Received) -> None:
+    def handle_message(self, rx: Received) -> None:
+        """Take in one message (setpoint, command), without acting on the descent phase."""
         msg = rx.message
         if isinstance(msg, Setpoint):
-            self._on_setpoint(msg)
+            if rx.system_id != self._guidance_system:
+                self.counters.events["setpoint_from_other_system"] += 1
+                return
+            reason = self.accept_setpoint(msg)
+            if reason is not None:
+                self.counters.events[reason] += 1
         elif isinstance(msg, CommandRequest):
             self._on_command(rx, msg)
         elif isinstance(msg, Heartbeat):
@@ -169,7 +176,7 @@ class VehicleRuntime:
             self.counters.events["command_for_other_system"] += 1
             return
         if msg.command is Command.MISSION_START:
-            self.guidance_peer = rx.peer
+            self.guidance_peer, self._guidance_system = rx.peer, rx.system_id
             result = CommandResult.ACCEPTED
             if not self._started:
                 self._started = True
@@ -183,15 +190,21 @@ class VehicleRuntime:
             result = CommandResult.UNSUPPORTED
         self.link.send(CommandAck(msg.command, result), rx.peer, target_system=rx.system_id)
 
-    def _on_setpoint(self, sp: Setpoint) -> None:
-        now = self.lander.state.t_s
-        if sp.time_s > now + 1e-9:
-            self.counters.events["setpoint_from_future"] += 1
-            return
+    def accept_setpoint(self, sp: Setpoint) -> str | None:
+        """Take ``sp`` as the freshest setpoint, or return why it is refused: from the future,
+        not newer than the freshest, or beyond ten times the thrust box (no sane guidance asks
+        that; the box itself clips what is applied)."""
+        if sp.time_s > self.lander.state.t_s + 1e-9:
+            return "setpoint_from_future"
         if self._latest is not None and sp.time_s <= self._latest.time_s:
-            self.counters.events["setpoint_stale_or_duplicate"] += 1
-            return
+            return "setpoint_stale_or_duplicate"
+        limit = np.array([self._problem.fx_max_n, self._problem.fz_max_n])
+        if sp.kind is SetpointKind.ACCELERATION:
+            limit = limit / self._problem.dry_mass_kg
+        if not np.all(np.abs(sp.value) <= 10.0 * limit):
+            return "setpoint_out_of_envelope"
         self._latest = sp
+        return None
 
     # -- control ---------------------------------------------------------------------------
     def _force_of(self, sp: Setpoint, sample: NavSample) -> np.ndarray:
@@ -245,6 +258,11 @@ class VehicleRuntime:
             self._ground.on_sample(state, self._mode.value)
         return sample
 
+    @property
+    def latest_setpoint(self) -> Setpoint | None:
+        """The freshest setpoint accepted so far."""
+        return self._latest
+
     # -- the event interface: the single-vehicle loop (``run``) and a fleet drive these --------
     @property
     def finished(self) -> bool:
@@ -266,7 +284,7 @@ class VehicleRuntime:
         if self._phase is Phase.DONE:
             return
         before = self._latest
-        self._handle(rx)
+        self.handle_message(rx)
         if self._phase is Phase.WAITING and self._started:
             self._begin_descent()
         elif self._phase is Phase.DESCENDING:
