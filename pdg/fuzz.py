@@ -124,6 +124,27 @@ class Mutator:
         out[at] ^= int(self.rng.integers(1, 256))
         return bytes(out)
 
+    FRAME_KINDS = ("random_bytes", "bit_flips", "truncated", "bad_crc", "replay", "flood")
+    """The kinds made from a valid frame alone, the same for every target."""
+
+    def frame_kind(self, kind: str, valid: bytes) -> list[bytes]:
+        """The payloads of one input of a ``FRAME_KINDS`` kind, made from ``valid``."""
+        if kind == "random_bytes":
+            return [self.random_bytes()]
+        if kind == "bit_flips":
+            return [self.bit_flips(valid)]
+        if kind == "truncated":
+            return [self.truncated(valid)]
+        if kind == "bad_crc":
+            return [self.bad_crc(valid)]
+        if kind == "replay":
+            return [valid]
+        # flood: a burst of replays and garbage
+        return [
+            valid if self.rng.random() < 0.5 else self.random_bytes()
+            for _ in range(int(self.rng.integers(50, 200)))
+        ]
+
     def poisoned_field(self, frame: bytes) -> bytes:
         """A float32 field the receiver uses set to NaN, +-Inf or +-3e38, CRC made valid."""
         out = bytearray(frame)
@@ -221,14 +242,8 @@ def fuzz_service(count: int, rng: np.random.Generator) -> Tally:
         tally.inputs[kind] += 1
         valid = sent[int(rng.integers(0, len(sent)))] if sent else frames_of(vehicle.codec, 1)[0]
         source: MemoryTransport = vehicle_ep
-        if kind == "random_bytes":
-            payloads = [mutate.random_bytes()]
-        elif kind == "bit_flips":
-            payloads = [mutate.bit_flips(valid)]
-        elif kind == "truncated":
-            payloads = [mutate.truncated(valid)]
-        elif kind == "bad_crc":
-            payloads = [mutate.bad_crc(valid)]
+        if kind in Mutator.FRAME_KINDS:
+            payloads = mutate.frame_kind(kind, valid)
         elif kind == "poisoned_field":
             payloads = [
                 b"".join(mutate.poisoned_field(f) for f in frames_of(vehicle.codec, t_ms + 1))
@@ -237,16 +252,9 @@ def fuzz_service(count: int, rng: np.random.Generator) -> Tally:
             payloads = [b"".join(frames_of(impostor, t_ms + 1))]
         elif kind == "time_backwards":
             payloads = [b"".join(frames_of(vehicle.codec, int(rng.integers(0, max(t_ms, 1)))))]
-        elif kind == "replay":
-            payloads = [valid]
-        elif kind == "unknown_vehicle":
+        else:  # unknown_vehicle
             source = bus.endpoint(f"intruder-{int(rng.integers(0, 50))}")
             payloads = [b"".join(frames_of(Codec(77, 1), t_ms + 1))]
-        else:  # flood: a burst of replays and garbage
-            payloads = [
-                valid if rng.random() < 0.5 else mutate.random_bytes()
-                for _ in range(int(rng.integers(50, 200)))
-            ]
         for payload in payloads:
             source.send(payload)
         pump()
@@ -328,14 +336,8 @@ def fuzz_vehicle(count: int, rng: np.random.Generator) -> Tally:
         valid = sent[int(rng.integers(0, len(sent)))] if sent else start[0]
         fresh = Setpoint(25.0, force)
         payloads: list[bytes]
-        if kind == "random_bytes":
-            payloads = [mutate.random_bytes()]
-        elif kind == "bit_flips":
-            payloads = [mutate.bit_flips(valid)]
-        elif kind == "truncated":
-            payloads = [mutate.truncated(valid)]
-        elif kind == "bad_crc":
-            payloads = [mutate.bad_crc(valid)]
+        if kind in Mutator.FRAME_KINDS:
+            payloads = mutate.frame_kind(kind, valid)
         elif kind == "poisoned_field":
             payloads = [mutate.poisoned_field(send(guidance, fresh)[0])]
         elif kind == "wrong_system":  # from another system, or for another vehicle
@@ -345,18 +347,10 @@ def fuzz_vehicle(count: int, rng: np.random.Generator) -> Tally:
                 payloads = send(guidance, fresh, target=2)
         elif kind == "time_backwards":
             payloads = send(guidance, Setpoint(int(rng.integers(0, t_ms)) / 1000.0, force))
-        elif kind == "replay":
-            payloads = [valid]
-        elif kind == "unknown_vehicle":  # a setpoint from the future, or an absurd one
-            if rng.random() < 0.5:
-                payloads = send(guidance, Setpoint(25.0 + float(rng.uniform(0.001, 100)), force))
-            else:
-                payloads = send(guidance, Setpoint(25.0, force * float(rng.uniform(11, 1e6))))
-        else:  # flood
-            payloads = [
-                valid if rng.random() < 0.5 else mutate.random_bytes()
-                for _ in range(int(rng.integers(50, 200)))
-            ]
+        elif rng.random() < 0.5:  # unknown_vehicle: a setpoint from the future ...
+            payloads = send(guidance, Setpoint(25.0 + float(rng.uniform(0.001, 100)), force))
+        else:  # ... or an absurd one
+            payloads = send(guidance, Setpoint(25.0, force * float(rng.uniform(11, 1e6))))
         before = runtime.latest_setpoint
         for payload in payloads:
             service_ep.send(payload, "lander-1")

@@ -124,6 +124,11 @@ class VehicleRuntime:
         self._fallback_cache: tuple[int, np.ndarray] | None = None
         self._problem = problem_of(self.announcement)
         self._guard = OnboardGuard(self._problem)
+        box = 10.0 * np.array([self._problem.fx_max_n, self._problem.fz_max_n])
+        self._setpoint_limits = {  # beyond these no setpoint is taken (accept_setpoint)
+            SetpointKind.FORCE: box,
+            SetpointKind.ACCELERATION: box / self._problem.dry_mass_kg,
+        }
         self._clock = clock
         self.counters = Counters()
         self.guidance_peer: str | None = None
@@ -198,10 +203,8 @@ class VehicleRuntime:
             return "setpoint_from_future"
         if self._latest is not None and sp.time_s <= self._latest.time_s:
             return "setpoint_stale_or_duplicate"
-        limit = np.array([self._problem.fx_max_n, self._problem.fz_max_n])
-        if sp.kind is SetpointKind.ACCELERATION:
-            limit = limit / self._problem.dry_mass_kg
-        if not np.all(np.abs(sp.value) <= 10.0 * limit):
+        limit = self._setpoint_limits[sp.kind]
+        if not np.all(np.abs(sp.value) <= limit):
             return "setpoint_out_of_envelope"
         self._latest = sp
         return None
