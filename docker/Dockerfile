@@ -1,6 +1,10 @@
 # One image for both roles of the deployed topology (see compose.yaml):
-#   docker run IMAGE service --zenoh-config /etc/pdg/zenoh-guidance.json5
-#   docker run IMAGE vehicle --case 2 --zenoh-config /etc/pdg/zenoh-vehicle.json5 --out /out
+#   docker run -e PDG_MAVLINK_KEY IMAGE service --zenoh-config /etc/pdg/zenoh-guidance.json5
+#   docker run -e PDG_MAVLINK_KEY IMAGE vehicle --case 2 --zenoh-config ... --out /out
+# MAVLink 2 signing is on, so both need the same key, never baked into the image: the
+# environment (as above, from `pdg keygen FILE`), or a mounted file readable by uid 10001:
+#   docker run -v "$PWD/mavlink.key:/run/secrets/mavlink.key:ro" IMAGE service \
+#     --key-file /run/secrets/mavlink.key ...
 # Build from the repository root (the context must hold pyproject.toml):
 #   docker build -f docker/Dockerfile -t pdg .
 # docker/Dockerfile.dockerignore keeps the local venv, caches and outputs out of the context.

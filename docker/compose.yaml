@@ -13,8 +13,10 @@ x-pdg: &pdg
     context: ..
     dockerfile: docker/Dockerfile
   environment:
-    # MAVLink 2 signing: the same hex key for both sides, from the host's environment.
-    PDG_MAVLINK_KEY: ${PDG_MAVLINK_KEY:-}
+    # MAVLink 2 signing is on: both sides take the same hex key from the host's environment
+    # (never from this file). Make one with `pdg keygen FILE`, then
+    # `export PDG_MAVLINK_KEY=$(cat FILE)`; compose refuses to start without it.
+    PDG_MAVLINK_KEY: ${PDG_MAVLINK_KEY:?set PDG_MAVLINK_KEY to a key from pdg keygen FILE}
 
 services:
   router:

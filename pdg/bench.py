@@ -1,30 +1,176 @@
-"""``pdg bench``: microseconds per guidance step for each law, measured in one run.
+"""``pdg bench``: the project's benchmarks in one run, written as JSON and a markdown report.
 
-Each law replays the same recorded descent (case 1, middle IC) observation by observation. The
-figure is the median over repeats of the mean step time; ratios to ``zemzev`` measured in the
-same run are what to compare across machines.
+Sections (``--only`` picks some; each is a function returning a :class:`Section`):
+
+* ``guidance``: microseconds per guidance step for each law (the same recorded descent, case 1
+  middle IC, replayed observation by observation; median over repeats of the mean step) with
+  its ratio to ``zemzev``, and milliseconds per re-plan of ``convex`` with its node count.
+* ``roundtrip``: wall microseconds from a vehicle sending a state (real MAVLink 2 frames,
+  signed) to receiving the setpoint answering it from a real guidance service, over zenoh and
+  over UDP, as ratios to a raw zenoh echo of a payload of the same size measured in the same
+  run. The service and the echo each run in a subprocess, so neither shares the bench's GIL.
+* ``lockstep``: the multiple of realtime of lockstep descents over zenoh (one vehicle, then
+  the whole of case 1 against one service), timed from the vehicles' tlogs.
+* ``campaign``: wall seconds of the Monte Carlo campaign (1000 draws, fuel-optimal reference
+  included) on every CPU.
+* ``capacity`` and ``faults``: integration points for the fleet-capacity measurement and the
+  link-fault sweep (``--fault-sweep FILE`` summarises a sweep's JSON).
+
+Every link is signed with a key generated for the run. Ratios measured in one run are what
+to compare across machines.
 """
 
 from __future__ import annotations
 
+import contextlib
+import importlib.metadata
+import itertools
 import json
+import math
+import os
+import platform
+import signal
 import statistics
+import struct
+import subprocess
 import sys
+import tempfile
+import threading
 import time
-from dataclasses import dataclass
+from collections.abc import Callable, Generator, Iterator
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from pdg.closed_loop import fly, guidance_problem, ic_rng
-from service.guidance import LAWS, make_law
+from pdg.demo import free_port
+from pdg.errors import ConfigError, PdgError
+from pdg.links import LinkOptions, vehicle_codec, vehicle_transport
+from protocol.announcement import announcement_of
+from protocol.codec import time_ms
+from protocol.errors import TransportTimeout
+from protocol.link import MavlinkLink
+from protocol.messages import (
+    Command,
+    CommandAck,
+    CommandRequest,
+    CommandResult,
+    Setpoint,
+    VehicleState,
+)
+from protocol.signing import generate_key
+from protocol.zenoh_transport import (
+    ZenohConfig,
+    ZenohServiceTransport,
+    ZenohVehicleTransport,
+    open_session,
+)
+from service.guidance import DEFAULT_LAW, LAWS, make_law
 from service.guidance.problem import GuidanceProblem, Observation
 from sim_vehicle.scenario import load_scenario
+
+ROUND_TRIP_LAW = "zemzev"
+"""The service's law in ``roundtrip``: the cheapest, so the figure is mostly the link's."""
+REPLY_TIMEOUT_S = 2.0
+START_TIMEOUT_S = 30.0
+LOCKSTEP_CASE = 1
+_STATE_MSGID = 32  # LOCAL_POSITION_NED: the first frame of each state
+Trips = Generator[float, None, None]
+"""Round-trip seconds, one per ``next``; closing it closes its endpoints."""
+
+
+@dataclass(frozen=True)
+class Section:
+    """One section's figures (JSON-able) and its part of the markdown report."""
+
+    data: dict[str, Any]
+    markdown: list[str]
 
 
 @dataclass(frozen=True)
 class BenchConfig:
-    steps: int = 2000
-    repeats: int = 5
-    json_path: str | None = None
+    sections: tuple[str, ...] = ()
+    """Which sections to run, in report order; empty: all of :data:`SECTIONS`."""
+    quick: bool = False
+    """Small sample counts, for tests: the same code paths, figures too noisy to quote."""
+    steps: int | None = None
+    """Guidance steps per law (default 2000, quick 100)."""
+    json_path: str = "out/bench/bench.json"
+    """``-``: the JSON on stdout."""
+    markdown_path: Path = Path("out/bench/bench.md")
+    fault_sweep: Path | None = None
+    """A fault sweep's JSON (``pdg faults``) to summarise; ``None``: not run."""
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.sections) - set(SECTIONS))
+        if unknown:
+            raise ConfigError("--only", f"unknown section(s) {unknown}; choose from {[*SECTIONS]}")
+        if self.steps is not None and self.steps < 1:
+            raise ConfigError("--steps", f"must be >= 1, got {self.steps}")
+
+
+@dataclass(frozen=True)
+class Context:
+    """What the sections of one run share: the configuration and a signing key file."""
+
+    config: BenchConfig
+    key_file: Path
+    work_dir: Path
+
+    def pick(self, full: int, quick: int) -> int:
+        return quick if self.config.quick else full
+
+
+# --- helpers ------------------------------------------------------------------------------
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return lines + ["| " + " | ".join(row) + " |" for row in rows]
+
+
+def _spread_us(samples_s: list[float]) -> dict[str, float]:
+    us = np.asarray(samples_s) * 1e6
+    return {
+        "median_us": float(np.median(us)),
+        "p99_us": float(np.percentile(us, 99)),
+        "samples": len(us),
+    }
+
+
+@contextlib.contextmanager
+def _subprocess(command: list[str], log_path: Path) -> Iterator[subprocess.Popen[bytes]]:
+    """Run ``command`` (output to ``log_path``) for the block; SIGTERM, then kill, after it."""
+    with log_path.open("wb") as log:
+        process = subprocess.Popen(
+            command,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        try:
+            yield process
+        finally:
+            process.send_signal(signal.SIGTERM)
+            try:
+                process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+
+
+def _service(ctx: Context, link: LinkOptions, law: str, tag: str) -> list[str]:
+    """The ``pdg service`` command line serving ``law`` on ``link``, signed with the run's key."""
+    toml = ctx.work_dir / f"{tag}.toml"
+    toml.write_text(f'[service]\ndefault_law = "{law}"\n')
+    cmd = [sys.executable, "-m", "pdg.cli", "service", "--config", str(toml)]
+    cmd += ["--key-file", str(ctx.key_file)]
+    if link.transport == "udp":
+        host, port = link.udp_service
+        return [*cmd, "--transport", "udp", "--udp-service", f"{host}:{port}"]
+    return [*cmd, "--port", str(link.port)]
 
 
 def _observations() -> tuple[list[Observation], GuidanceProblem]:
@@ -45,6 +191,9 @@ def _observations() -> tuple[list[Observation], GuidanceProblem]:
         for k in range(len(tr.force_n))
     ]
     return obs, guidance_problem(scenario.vehicle, scenario.mission)
+
+
+# --- guidance -------------------------------------------------------------------------------
 
 
 def guidance_step_us(steps: int, repeats: int) -> dict[str, float]:
@@ -91,29 +240,458 @@ def convex_replan_ms(repeats: int) -> dict[str, float]:
     }
 
 
-def run(config: BenchConfig) -> int:
-    us = guidance_step_us(config.steps, config.repeats)
+def guidance_section(ctx: Context) -> Section:
+    steps = ctx.config.steps or ctx.pick(2000, 100)
+    repeats = ctx.pick(5, 2)
+    us = guidance_step_us(steps, repeats)
     base = us["zemzev"]
-    replan = convex_replan_ms(max(1, config.repeats // 2))
-    result = {
-        "convex_replan": replan,
-        "guidance_us_per_step": us,
+    replan = convex_replan_ms(max(1, repeats // 2))
+    data = {
+        "us_per_step": us,
         "ratio_to_zemzev": {k: v / base for k, v in us.items()},
-        "steps": config.steps,
-        "repeats": config.repeats,
+        "convex_replan": replan,
+        "steps": steps,
+        "repeats": repeats,
     }
-    out = sys.stderr if config.json_path == "-" else sys.stdout
-    print(f"{'law':<14} {'us/step':>9} {'x zemzev':>9}", file=out)
-    for name, value in us.items():
-        print(f"{name:<14} {value:>9.1f} {value / base:>9.2f}", file=out)
-    print(
-        f"convex re-plan: median {replan['median_ms']:.1f} ms, p95 {replan['p95_ms']:.1f} ms, "
+    rows = [[name, f"{value:.1f}", f"{value / base:.2f}"] for name, value in us.items()]
+    lines = [
+        f"Median of {repeats} repeats of the mean over {steps} steps.",
+        "",
+        *_table(["law", "us/step", "x zemzev"], rows),
+        "",
+        f"`convex` re-plan: median {replan['median_ms']:.1f} ms, p95 {replan['p95_ms']:.1f} ms, "
         f"max {replan['max_ms']:.1f} ms over {replan['replans']} re-plans at "
-        f"{replan['nodes']} nodes",
-        file=out,
+        f"{replan['nodes']} nodes (goal: <= 20 ms).",
+    ]
+    return Section(data, lines)
+
+
+# --- roundtrip ------------------------------------------------------------------------------
+
+
+def echo_main(port: int) -> None:
+    """The raw echo (run in its own process): every frame heard on the zenoh service endpoint
+    goes straight back to its sender, until SIGTERM."""
+    from pdg.service_cmd import install_stop_handlers
+
+    sys.setswitchinterval(2e-4)  # as ``pdg.cli.main`` sets it for the service
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    with ZenohServiceTransport(ZenohConfig.embedded_service(port)) as transport:
+        while not stop.is_set():
+            try:
+                datagram = transport.recv(0.05)
+            except TransportTimeout:
+                continue
+            transport.send(datagram.payload, datagram.peer)
+
+
+def _echo_trips(port: int, payload: bytes) -> Trips:
+    """Round trips of ``payload`` through the echo process, one per ``next``, on the same
+    zenoh endpoints and session configuration the vehicles and the service use."""
+    with ZenohVehicleTransport(ZenohConfig.embedded_vehicle(port), "bench-echo") as transport:
+        transport.wait_matched(START_TIMEOUT_S)
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while True:  # the echo's reply publisher is declared on the first frame it hears
+            transport.send(payload)
+            with contextlib.suppress(TransportTimeout):
+                transport.recv(0.2)
+                break
+            if time.monotonic() > deadline:
+                raise TransportTimeout("the echo process does not answer")
+        while True:
+            start = time.perf_counter()
+            transport.send(payload)
+            transport.recv(REPLY_TIMEOUT_S)
+            yield time.perf_counter() - start
+
+
+def _vehicle_states() -> list[VehicleState]:
+    observations, _ = _observations()
+    dry = load_scenario().vehicle.dry_mass_kg
+    return [VehicleState(o.t_s, o.r_m, o.v_m_s, o.mass_kg, o.mass_kg - dry) for o in observations]
+
+
+def _start_mission(link: MavlinkLink) -> None:
+    """Announce until the service's MISSION_START arrives, and accept it."""
+    scenario = load_scenario()
+    announcement = announcement_of(scenario.vehicle, scenario.mission)
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while time.monotonic() < deadline:
+        link.send(announcement)
+        with contextlib.suppress(TransportTimeout):
+            rx = link.recv(0.2)
+            msg = rx.message
+            if isinstance(msg, CommandRequest) and msg.command is Command.MISSION_START:
+                link.send(CommandAck(msg.command, CommandResult.ACCEPTED), rx.peer, rx.system_id)
+                return
+    raise TransportTimeout(f"no MISSION_START within {START_TIMEOUT_S} s: is the service up?")
+
+
+def _await_setpoint(link: MavlinkLink, stamp_ms: int) -> None:
+    """Receive until the setpoint answering the state stamped ``stamp_ms`` (others pass)."""
+    deadline = time.monotonic() + REPLY_TIMEOUT_S
+    while True:
+        msg = link.recv(max(deadline - time.monotonic(), 0.0)).message
+        if isinstance(msg, Setpoint) and time_ms(msg.time_s) == stamp_ms:
+            return
+
+
+def _mavlink_trips(link_options: LinkOptions) -> Trips:
+    """State-to-setpoint round trips against a running service, one per ``next``: one
+    recorded descent after another, each as a new vehicle (its own name, system id and
+    endpoint) so the service's state gate sees every state fresh."""
+    states = _vehicle_states()
+    with contextlib.ExitStack() as stack:
+        session = None
+        if link_options.transport == "zenoh":
+            session = open_session(link_options.zenoh("vehicle"))
+            stack.callback(session.close)
+        for descent in itertools.count(1):
+            with vehicle_transport(link_options, f"bench-rt-{descent}", session) as transport:
+                link = MavlinkLink(transport, vehicle_codec(link_options, descent))
+                _start_mission(link)
+                for state in states:
+                    start = time.perf_counter()
+                    link.send(state)
+                    _await_setpoint(link, time_ms(state.time_s))
+                    yield time.perf_counter() - start
+
+
+def roundtrip_section(ctx: Context) -> Section:
+    count, warmup, rounds = ctx.pick(2000, 100), ctx.pick(200, 20), ctx.pick(20, 4)
+    signed = LinkOptions(key_file=ctx.key_file)
+    payload = b"".join(vehicle_codec(signed, 1).encode(_vehicle_states()[0]))
+    with contextlib.ExitStack() as stack:
+        echo_port = free_port()
+        echo = [sys.executable, "-c", "import sys, pdg.bench as b; b.echo_main(int(sys.argv[1]))"]
+        stack.enter_context(_subprocess([*echo, str(echo_port)], ctx.work_dir / "echo.log"))
+        trips: dict[str, Trips] = {"zenoh_echo": _echo_trips(echo_port, payload)}
+        for transport in ("zenoh", "udp"):
+            port = free_port()
+            link = replace(signed, transport=transport, port=port, udp_service=("127.0.0.1", port))
+            command = _service(ctx, link, ROUND_TRIP_LAW, f"roundtrip-{transport}")
+            stack.enter_context(_subprocess(command, ctx.work_dir / f"service-{transport}.log"))
+            trips[transport] = _mavlink_trips(link)
+        for trip in trips.values():  # closed (their endpoints first) before the processes
+            stack.enter_context(contextlib.closing(trip))
+            for _ in range(warmup):
+                next(trip)
+        # interleaved, in a rotating order, so a change of the machine's load hits every path
+        samples: dict[str, list[float]] = {key: [] for key in trips}
+        keys = list(trips)
+        for r in range(rounds):
+            for key in keys[r % len(keys) :] + keys[: r % len(keys)]:
+                samples[key] += [next(trips[key]) for _ in range(count // rounds)]
+    results = {key: _spread_us(values) for key, values in samples.items()}
+    echo_us = results["zenoh_echo"]
+    data: dict[str, Any] = {
+        **results,
+        "ratio_to_echo": {
+            t: {k: results[t][k] / echo_us[k] for k in ("median_us", "p99_us")}
+            for t in ("zenoh", "udp")
+        },
+        "payload_bytes": len(payload),
+        "law": ROUND_TRIP_LAW,
+        "signed": True,
+        "service": "subprocess",
+    }
+    labels = {
+        "zenoh_echo": "raw zenoh echo",
+        "zenoh": "state to setpoint, zenoh",
+        "udp": "state to setpoint, UDP",
+    }
+    rows = [
+        [
+            label,
+            f"{results[key]['median_us']:.0f}",
+            f"{results[key]['p99_us']:.0f}",
+            f"{results[key]['median_us'] / echo_us['median_us']:.2f}",
+            f"{results[key]['p99_us'] / echo_us['p99_us']:.2f}",
+        ]
+        for key, label in labels.items()
+    ]
+    lines = [
+        f"{count // rounds * rounds} sequential round trips per path after {warmup} warm-up "
+        f"ones, interleaved in {rounds} rounds; signed MAVLink 2, {len(payload)}-byte state "
+        f"payload; the service (law `{ROUND_TRIP_LAW}`, one process per transport) and the "
+        "echo each in their own process, on loopback.",
+        "",
+        *_table(["path", "median us", "p99 us", "median x echo", "p99 x echo"], rows),
+    ]
+    return Section(data, lines)
+
+
+# --- lockstep -------------------------------------------------------------------------------
+
+
+def tlog_descent_wall_s(path: Path) -> tuple[float, float]:
+    """(first state sent, last frame) wall stamps of a vehicle's tlog, in seconds."""
+    blob = path.read_bytes()
+    first, last, offset = math.inf, -math.inf, 0
+    while offset + 8 + 12 <= len(blob):
+        (stamp_us,) = struct.unpack_from(">Q", blob, offset)
+        frame = offset + 8
+        length, signed = blob[frame + 1], blob[frame + 2] & 1
+        msgid = int.from_bytes(blob[frame + 7 : frame + 10], "little")
+        if msgid == _STATE_MSGID:
+            first = min(first, stamp_us * 1e-6)
+        last = stamp_us * 1e-6
+        offset = frame + 12 + length + (13 if signed else 0)
+    return first, last
+
+
+def _fly_lockstep(
+    ctx: Context, link: LinkOptions, ics: tuple[int, ...], tag: str
+) -> dict[str, Any]:
+    from pdg.vehicle_cmd import VehicleRunConfig, fly_all, vehicle_name
+
+    out = ctx.work_dir / tag
+    config = VehicleRunConfig(
+        case_id=LOCKSTEP_CASE,
+        ics=ics,
+        name_prefix=tag,
+        out_dir=out,
+        link=link,
     )
+    summaries = fly_all(config, threading.Event())
+    failed = [s.get("error") for s in summaries if s.get("error")]
+    if failed:
+        raise PdgError(f"lockstep {tag}: {failed[0]}")
+    stamps = [
+        tlog_descent_wall_s(out / f"{vehicle_name(tag, LOCKSTEP_CASE, ic)}.tlog") for ic in ics
+    ]
+    wall = max(s[1] for s in stamps) - min(s[0] for s in stamps)
+    sim = max(float(s["t_end_s"]) for s in summaries)
+    return {
+        "vehicles": len(ics),
+        "sim_s": sim,
+        "wall_s": wall,
+        "x_realtime": sim / wall,
+        "vehicle_x_realtime": len(ics) * sim / wall,
+        "landed": sum(bool(s["landed"]) for s in summaries),
+    }
+
+
+def lockstep_section(ctx: Context) -> Section:
+    port = free_port()
+    link = LinkOptions(port=port, key_file=ctx.key_file)
+    n = len(load_scenario().case(LOCKSTEP_CASE).initial_states)
+    fleet = tuple(range(ctx.pick(n, 2)))
+    with _subprocess(
+        _service(ctx, link, DEFAULT_LAW, "lockstep"), ctx.work_dir / "service-lockstep.log"
+    ):
+        runs = {
+            "one": _fly_lockstep(ctx, link, (n // 2,), "lockstep-one"),
+            "fleet": _fly_lockstep(ctx, link, fleet, "lockstep-fleet"),
+        }
+    rows = [
+        [
+            str(r["vehicles"]),
+            f"{r['sim_s']:.1f}",
+            f"{r['wall_s']:.2f}",
+            f"{r['x_realtime']:.1f}",
+            f"{r['vehicle_x_realtime']:.1f}",
+            f"{r['landed']}/{r['vehicles']}",
+        ]
+        for r in runs.values()
+    ]
+    lines = [
+        f"Lockstep descents of case {LOCKSTEP_CASE} over zenoh (signed), one service process "
+        "(default law); wall time from the first state sent to the last frame, from the tlogs.",
+        "",
+        *_table(["vehicles", "sim s", "wall s", "x realtime", "vehicle-s per s", "landed"], rows),
+    ]
+    return Section({**runs, "case": LOCKSTEP_CASE, "transport": "zenoh"}, lines)
+
+
+# --- campaign -------------------------------------------------------------------------------
+
+
+def campaign_section(ctx: Context) -> Section:
+    from pdg.campaign import CampaignConfig, run_campaign
+
+    draws = ctx.pick(1000, 8)
+    workers = os.cpu_count() or 1
+    config = CampaignConfig(draws=draws, workers=workers, quiet=True)
+    start = time.perf_counter()
+    records = run_campaign(config, load_scenario())
+    wall = time.perf_counter() - start
+    data = {
+        "draws": len(records),
+        "workers": workers,
+        "law": config.law,
+        "reference": config.reference,
+        "wall_s": wall,
+        "s_per_draw": wall / len(records),
+    }
+    lines = _table(
+        ["draws", "workers", "law", "fuel-optimal reference", "wall s", "s per draw"],
+        [
+            [
+                str(len(records)),
+                str(workers),
+                config.law,
+                "yes" if config.reference else "no",
+                f"{wall:.1f}",
+                f"{wall / draws:.3f}",
+            ]
+        ],
+    )
+    return Section(data, lines)
+
+
+# --- integration points ---------------------------------------------------------------------
+
+
+def capacity_section(ctx: Context) -> Section:
+    # Integration point: the fleet-capacity search (pdg/capacity.py, ``measure_capacity``,
+    # in progress) goes here; report its largest N and the figures at that N.
+    return Section({"status": "not run", "reason": "pdg.capacity not integrated yet"}, ["Not run."])
+
+
+def _fmt(value: float | None, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def _run_fault_sweep(ctx: Context) -> Path:
+    """Fly ``pdg faults`` into ``faults/`` beside the report (quick: one grid cell, the 5 s
+    outages, the restart, one lander each, at speed 4) and return its JSON."""
+    from pdg.fault_sweep import SweepConfig
+    from pdg.fault_sweep import run as run_faults
+
+    out = ctx.config.markdown_path.parent / "faults"
+    sweep = SweepConfig(out_dir=out)
+    if ctx.config.quick:
+        sweep = replace(
+            sweep,
+            ics=(19,),
+            speed=4.0,
+            losses=(0.2,),
+            latencies_ms=(20.0,),
+            outage_durations_s=(5.0,),
+            fuel_ratio=False,
+        )
+    if run_faults(sweep) != 0:
+        raise RuntimeError(f"the fault sweep did not complete; see {out}")
+    return out / "sweep.json"
+
+
+def faults_section(ctx: Context) -> Section:
+    """The fault sweep (``pdg faults``): flown now, or read from ``--fault-sweep FILE``."""
+    path = ctx.config.fault_sweep or _run_fault_sweep(ctx)
+    try:
+        document = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ConfigError("--fault-sweep", f"cannot read: {err}", str(path)) from None
+    cells = document.get("cells") if isinstance(document, dict) else None
+    if not isinstance(cells, dict):
+        raise ConfigError("--fault-sweep", "no 'cells' object: not a pdg faults JSON", str(path))
+    summary, rows = {}, []
+    for section, section_cells in cells.items():
+        misses = [c["max_miss_m"] for c in section_cells if c.get("max_miss_m") is not None]
+        summary[section] = {
+            "cells": len(section_cells),
+            "landers": sum(c["n"] for c in section_cells),
+            "landed": sum(c["landed"] for c in section_cells),
+            "worst_landed_rate": min((c["landed_rate"] for c in section_cells), default=None),
+            "max_miss_m": max(misses, default=None),
+            "min_cone_margin_m": min(
+                (
+                    c["min_cone_margin_m"]
+                    for c in section_cells
+                    if c.get("min_cone_margin_m") is not None
+                ),
+                default=None,
+            ),
+        }
+        restarts = [
+            c["samples_to_guided_max"] for c in section_cells if "samples_to_guided_max" in c
+        ]
+        if restarts:
+            summary[section]["samples_to_guided_max"] = None if None in restarts else max(restarts)
+        rows += [
+            [
+                section,
+                c["label"],
+                f"{c['landed']}/{c['n']}",
+                _fmt(c.get("max_miss_m"), ".2f"),
+                _fmt(c.get("min_cone_margin_m"), ".2f"),
+            ]
+            for c in section_cells
+        ]
+    lines = [
+        f"From `{path}`.",
+        "",
+        *_table(["section", "cell", "landed", "max miss m", "min cone margin m"], rows),
+    ]
+    return Section({"status": "read", "file": str(path), "summary": summary}, lines)
+
+
+SECTIONS: dict[str, Callable[[Context], Section]] = {
+    "guidance": guidance_section,
+    "roundtrip": roundtrip_section,
+    "lockstep": lockstep_section,
+    "campaign": campaign_section,
+    "capacity": capacity_section,
+    "faults": faults_section,
+}
+
+
+# --- the run --------------------------------------------------------------------------------
+
+
+def machine_info() -> dict[str, Any]:
+    return {
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "zenoh": importlib.metadata.version("eclipse-zenoh"),
+    }
+
+
+def markdown_report(result: dict[str, Any], sections: dict[str, Section]) -> str:
+    m = result["machine"]
+    quick = " Quick mode: figures too noisy to quote." if result["quick"] else ""
+    lines = [
+        "# pdg bench",
+        "",
+        f"{result['date']}; {m['cpus']} CPUs, Python {m['python']}, {m['platform']}, "
+        f"zenoh {m['zenoh']}.{quick}",
+    ]
+    for name, section in sections.items():
+        lines += ["", f"## {name}", "", *section.markdown]
+    return "\n".join(lines) + "\n"
+
+
+def run(config: BenchConfig) -> int:
+    names = config.sections or tuple(SECTIONS)
+    sections: dict[str, Section] = {}
+    with tempfile.TemporaryDirectory(prefix="pdg-bench-") as tmp:
+        work = Path(tmp)
+        key_file = work / "mavlink.key"
+        key_file.write_text(generate_key() + "\n")
+        key_file.chmod(0o600)
+        ctx = Context(config, key_file, work)
+        for name in names:
+            print(f"pdg bench: {name} ...", file=sys.stderr)
+            sections[name] = SECTIONS[name](ctx)
+    result = {
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "machine": machine_info(),
+        "quick": config.quick,
+        "sections": {name: s.data for name, s in sections.items()},
+    }
+    report = markdown_report(result, sections)
+    config.markdown_path.parent.mkdir(parents=True, exist_ok=True)
+    config.markdown_path.write_text(report)
+    text = json.dumps(result, indent=1) + "\n"
     if config.json_path == "-":
-        sys.stdout.write(json.dumps(result, indent=1) + "\n")
-    elif config.json_path:
-        Path(config.json_path).write_text(json.dumps(result, indent=1) + "\n")
+        sys.stdout.write(text)
+        print(report, file=sys.stderr)
+    else:
+        Path(config.json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(config.json_path).write_text(text)
+        print(report)
+        print(f"wrote {config.json_path} and {config.markdown_path}", file=sys.stderr)
     return 0

@@ -51,6 +51,30 @@ def _positive_int(value: str) -> int:  # used by ``reference``
     return number
 
 
+def _float_list(value: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in value.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError("use comma-separated numbers, e.g. 0,0.1,0.5") from None
+
+
+def _int_list(value: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in value.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError("use comma-separated integers, e.g. 0,5,10") from None
+
+
+def _sections(value: str) -> tuple[str, ...]:
+    from pdg.fault_sweep import SECTIONS
+
+    names = tuple(value.split(","))
+    unknown = [n for n in names if n not in SECTIONS]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown {unknown}; choose from {list(SECTIONS)}")
+    return names
+
+
 def _add_simulation_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--case", type=_cases, default=None, help="1, 2, 3 or all (default all)")
     p.add_argument("--scenario", type=Path, help="scenario TOML (default: the paper's)")
@@ -74,7 +98,14 @@ def _add_link_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--connect", action="append", default=[], help="zenoh endpoint, repeatable")
     g.add_argument("--port", type=int, default=7448, help="embedded loopback port (7448)")
     g.add_argument("--udp-service", type=_host_port, default=("127.0.0.1", 14600))
-    g.add_argument("--key-file", type=Path, help="MAVLink signing key (hex); or PDG_MAVLINK_KEY")
+    g.add_argument(
+        "--key-file", type=Path, help="MAVLink 2 signing key (hex, see keygen); or PDG_MAVLINK_KEY"
+    )
+    g.add_argument(
+        "--insecure-no-signing",
+        action="store_true",
+        help="run the link unsigned (signing is on by default and needs a key)",
+    )
 
 
 def _add_fault_args(p: argparse.ArgumentParser) -> None:
@@ -114,9 +145,11 @@ def _fault_options(args: argparse.Namespace) -> dict[str, object]:
 
 
 def _link_options(args: argparse.Namespace) -> object:
+    """The link flags as :class:`LinkOptions`; refuses (``signing_key``) when signing is on and
+    no key is configured, before anything is opened."""
     from pdg.links import LinkOptions
 
-    return LinkOptions(
+    options = LinkOptions(
         transport=args.transport,
         zenoh_config=args.zenoh_config,
         zenoh_mode=args.zenoh_mode,
@@ -125,8 +158,14 @@ def _link_options(args: argparse.Namespace) -> object:
         port=args.port,
         udp_service=args.udp_service,
         key_file=args.key_file,
+        no_signing=args.insecure_no_signing,
         **_fault_options(args),  # type: ignore[arg-type]
     )
+    if options.key() is None:
+        logging.getLogger("pdg").warning(
+            "MAVLink 2 signing is OFF (--insecure-no-signing): any sender on the link is believed"
+        )
+    return options
 
 
 def _add_vehicle_args(p: argparse.ArgumentParser) -> None:
@@ -191,6 +230,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true")
     _add_fault_args(p)
 
+    p = sub.add_parser("faults", help="link-fault sweep: loss x latency, outages, restart")
+    p.add_argument("--case", type=int, default=1, help="case id (default 1)")
+    p.add_argument("--ics", type=_int_list, default=(0, 5, 10, 15, 19), help="e.g. 0,5,10")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--law", default=DEFAULT_LAW, choices=sorted(LAWS))
+    p.add_argument("--speed", type=float, default=1.0, help="realtime speed factor")
+    p.add_argument("--sections", type=_sections, default=None, help="grid,outages,restart")
+    p.add_argument("--losses", type=_float_list, default=None, help="default 0,0.1,0.2,0.3,0.5")
+    p.add_argument("--latencies-ms", type=_float_list, default=None, help="default 0,50,100,200")
+    p.add_argument("--outages-s", type=_float_list, default=None, help="default 0.5,1,2,5")
+    p.add_argument("--restart-at-s", type=float, default=25.0)
+    p.add_argument("--out", type=Path, default=Path("out/faults"))
+    p.add_argument("--json", type=Path, help="write the report here too")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--no-fuel-ratio", action="store_true", help="skip the reference solves")
+
     p = sub.add_parser("fuzz", help="hostile input against the service's and vehicle's decoders")
     p.add_argument("--count", type=int, default=100_000, help="hostile inputs per decoder")
     p.add_argument("--seed", type=int, default=0)
@@ -247,9 +302,41 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("keygen", help="write a new MAVLink 2 signing key (hex) to FILE")
     p.add_argument("file", type=Path, help="key file to create (mode 0600; never overwritten)")
 
-    p = sub.add_parser("bench", help="benchmarks: guidance microseconds per step per law")
-    p.add_argument("--steps", type=int, default=2000, help="guidance steps per law")
-    p.add_argument("--json", dest="json_path", help="write results to FILE, or - for stdout")
+    p = sub.add_parser(
+        "capacity",
+        help="fleet capacity: most replayed vehicles one service answers at 10 Hz, p99 < 20 ms",
+    )
+    p.add_argument("--max", dest="max_n", type=int, default=4000, help="largest N to try")
+    p.add_argument("--start", dest="start_n", type=int, default=100, help="first N (doubled)")
+    p.add_argument("--window-s", type=float, default=10.0, help="measured seconds per N")
+    p.add_argument("--json", dest="json_path", type=Path, help="write every N tried here")
+
+    p = sub.add_parser(
+        "bench",
+        help="benchmarks: guidance, round trips, lockstep, campaign; JSON and a markdown report",
+    )
+    p.add_argument(
+        "--only",
+        default="",
+        metavar="A,B",
+        help="sections to run: guidance, roundtrip, lockstep, campaign, capacity, faults "
+        "(default all)",
+    )
+    p.add_argument("--quick", action="store_true", help="small samples (tests), noisy figures")
+    p.add_argument("--steps", type=int, help="guidance steps per law (default 2000)")
+    p.add_argument(
+        "--json",
+        dest="json_path",
+        default="out/bench/bench.json",
+        help="write results to FILE, or - for stdout (default out/bench/bench.json)",
+    )
+    p.add_argument(
+        "--markdown",
+        type=Path,
+        default=Path("out/bench/bench.md"),
+        help="write the report to FILE (default out/bench/bench.md)",
+    )
+    p.add_argument("--fault-sweep", type=Path, metavar="FILE", help="a pdg faults JSON to report")
     return parser
 
 
@@ -329,6 +416,29 @@ def main(argv: list[str] | None = None) -> int:
                     **_fault_options(args),  # type: ignore[arg-type]
                 )
             )
+        if args.command == "faults":
+            from pdg.fault_sweep import SweepConfig
+            from pdg.fault_sweep import run as run_faults
+
+            given = {
+                "losses": args.losses,
+                "latencies_ms": args.latencies_ms,
+                "outage_durations_s": args.outages_s,
+                "sections": args.sections,
+            }
+            sweep = SweepConfig(
+                case_id=args.case,
+                ics=args.ics,
+                seed=args.seed,
+                law=args.law,
+                speed=args.speed,
+                restart_at_s=args.restart_at_s,
+                out_dir=args.out,
+                plots=not args.no_plots,
+                fuel_ratio=not args.no_fuel_ratio,
+                **{k: v for k, v in given.items() if v is not None},
+            )
+            return run_faults(sweep, args.json)
         if args.command == "fuzz":
             from pdg.fuzz import FuzzConfig
             from pdg.fuzz import run as run_fuzz
@@ -385,15 +495,33 @@ def main(argv: list[str] | None = None) -> int:
             from pdg.keygen import run as run_keygen
 
             return run_keygen(args.file)
+        if args.command == "capacity":
+            from pdg.capacity import CapacityConfig
+            from pdg.capacity import run as run_capacity
+
+            return run_capacity(
+                CapacityConfig(
+                    max_n=args.max_n,
+                    start_n=args.start_n,
+                    window_s=args.window_s,
+                    json_path=args.json_path,
+                )
+            )
         if args.command == "bench":
             from pdg.bench import BenchConfig
             from pdg.bench import run as run_bench
 
-            return run_bench(BenchConfig(steps=args.steps, json_path=args.json_path))
+            return run_bench(
+                BenchConfig(
+                    sections=tuple(name for name in args.only.split(",") if name),
+                    quick=args.quick,
+                    steps=args.steps,
+                    json_path=args.json_path,
+                    markdown_path=args.markdown,
+                    fault_sweep=args.fault_sweep,
+                )
+            )
     except PdgError as err:
-        print(f"pdg {args.command}: error: {err}", file=sys.stderr)
-        return 2
-    except TypeError as err:  # bad --law-params keys reach the law's constructor
         print(f"pdg {args.command}: error: {err}", file=sys.stderr)
         return 2
     return 2

@@ -1,9 +1,10 @@
 """``pdg demo``: the guidance service and one SITL vehicle per IC of a case, over the protocol.
 
 With no set-up: zenoh in peer mode on loopback (the service listens, the vehicles connect),
-multicast scouting off, no router, no Docker. The service runs as its own process; the
-vehicles fly as threads of this one. Prints the ``pdg simulate`` table and writes tlogs, JSON
-and plots into the output folder. Exits 0 only if every vehicle landed.
+multicast scouting off, no router, no Docker; MAVLink 2 signed with $PDG_MAVLINK_KEY or, when
+that is unset, a fresh key written to ``OUT/mavlink.key`` (mode 0600). The service runs as its
+own process; the vehicles fly as threads of this one. Prints the ``pdg simulate`` table and
+writes tlogs, JSON and plots into the output folder. Exits 0 only if every vehicle landed.
 """
 
 from __future__ import annotations
@@ -23,10 +24,12 @@ from typing import Any, Literal
 
 import numpy as np
 
+from pdg.keygen import write_key
 from pdg.links import LinkOptions
 from pdg.records import format_case_table
 from pdg.vehicle_cmd import VehicleRunConfig, fly_all, vehicle_name
 from protocol.faults import LinkFaults
+from protocol.signing import configured_key
 from service.guidance import DEFAULT_LAW
 from sim_vehicle.outcome import Trajectory
 from sim_vehicle.scenario import load_scenario
@@ -63,6 +66,17 @@ def service_command(config: DemoConfig, port: int, service_toml: Path) -> list[s
     return [*cmd, "--port", str(port)]
 
 
+def run_key_file(out: Path) -> Path | None:
+    """No $PDG_MAVLINK_KEY: a fresh signing key for this run, written to ``out/mavlink.key``
+    (mode 0600); with it set, ``None`` (every process reads the environment)."""
+    if configured_key() is not None:
+        return None
+    key_file = out / "mavlink.key"
+    key_file.unlink(missing_ok=True)
+    write_key(key_file)
+    return key_file
+
+
 def fault_totals(summaries: list[dict[str, Any]]) -> dict[str, dict[str, int]]:
     """The vehicles' injected-fault counters summed per direction (empty: none injected)."""
     totals: dict[str, Counter[str]] = {}
@@ -78,10 +92,12 @@ def run(config: DemoConfig) -> int:
     port = free_port()
     service_toml = out / "service.toml"
     service_toml.write_text(f'[service]\ndefault_law = "{config.law}"\n')
+    key_file = run_key_file(out)
     link = LinkOptions(
         transport=config.transport,
         port=port,
         udp_service=("127.0.0.1", port),
+        key_file=key_file,
         uplink_faults=config.uplink_faults,
         downlink_faults=config.downlink_faults,
     )
@@ -99,7 +115,12 @@ def run(config: DemoConfig) -> int:
     log_path = out / "service.log"
     with log_path.open("w") as service_log:
         service = subprocess.Popen(
-            [*service_command(config, port, service_toml), "--stats", str(out / "service.json")],
+            [
+                *service_command(config, port, service_toml),
+                *(["--key-file", str(key_file)] if key_file is not None else []),
+                "--stats",
+                str(out / "service.json"),
+            ],
             stdout=service_log,
             stderr=subprocess.STDOUT,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},

@@ -10,7 +10,8 @@ from pdg.errors import ConfigError
 from protocol.signing import generate_key
 
 
-def run(path: Path) -> int:
+def write_key(path: Path) -> None:
+    """Create ``path`` (mode 0600) holding a fresh key; an existing file is a ConfigError."""
     try:
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     except FileExistsError:
@@ -19,6 +20,10 @@ def run(path: Path) -> int:
         raise ConfigError("file", f"cannot create: {err.strerror}", str(path)) from None
     with os.fdopen(fd, "w") as f:
         f.write(generate_key() + "\n")
+
+
+def run(path: Path) -> int:
+    write_key(path)
     print(
         f"wrote a signing key to {path}; use --key-file {path} or PDG_MAVLINK_KEY", file=sys.stderr
     )

@@ -9,6 +9,7 @@ from typing import Literal
 
 import numpy as np
 
+from pdg.errors import ConfigError
 from protocol.codec import Codec
 from protocol.faults import Clock, FaultyTransport, LinkFaults
 from protocol.signing import Signing, configured_key
@@ -24,6 +25,10 @@ from protocol.zenoh_transport import (
 SERVICE_SYSTEM_ID = 250
 SERVICE_COMPONENT_ID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 VEHICLE_COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1
+MISSING_KEY_HELP = (
+    "MAVLink 2 signing is on and no key is configured: run `pdg keygen FILE` and pass "
+    "--key-file FILE or set PDG_MAVLINK_KEY to its contents (--insecure-no-signing runs unsigned)"
+)
 
 
 @dataclass(frozen=True)
@@ -38,6 +43,8 @@ class LinkOptions:
     port: int = DEFAULT_EMBEDDED_PORT
     udp_service: tuple[str, int] = ("127.0.0.1", 14600)
     key_file: Path | None = None
+    no_signing: bool = False
+    """``--insecure-no-signing``: send unsigned and believe every frame; else a key is required."""
     uplink_faults: LinkFaults | None = None
     """Injected into what each vehicle receives (service to vehicle); ``None``: none."""
     downlink_faults: LinkFaults | None = None
@@ -52,9 +59,19 @@ class LinkOptions:
             return ZenohConfig.embedded_service(self.port)
         return ZenohConfig.embedded_vehicle(self.port)
 
-    def signing(self, link_id: int) -> Signing | None:
-        """MAVLink 2 signing when a key is configured (file, or PDG_MAVLINK_KEY)."""
+    def key(self) -> bytes | None:
+        """The signing key, from ``key_file`` or else $PDG_MAVLINK_KEY; None only with
+        ``no_signing``. No key configured is a :class:`ConfigError` ``signing_key``."""
+        if self.no_signing:
+            return None
         key = configured_key(self.key_file)
+        if key is None:
+            raise ConfigError("signing_key", MISSING_KEY_HELP)
+        return key
+
+    def signing(self, link_id: int) -> Signing | None:
+        """Signing with :meth:`key` as this end's ``link_id``; None with ``no_signing``."""
+        key = self.key()
         return None if key is None else Signing(key, link_id)
 
 
@@ -92,9 +109,9 @@ def with_link_faults(
     ``downlink_faults`` to what it sends and ``uplink_faults`` to what it receives; unchanged
     when neither is set. Closing the wrapper closes ``transport``.
 
-    ``clock`` times delays and outages; by default wall seconds since this call, because the
-    vehicle's sim clock is not visible at the transport. Outage windows are therefore measured
-    from when the vehicle's link opens, which includes its wait for the service.
+    ``clock`` times delays, and outages until the owner sets an outage clock
+    (:meth:`FaultyTransport.set_outage_clock`; ``pdg vehicle`` sets the descent's sim clock);
+    by default wall seconds since this call.
     """
     if options.uplink_faults is None and options.downlink_faults is None:
         return transport

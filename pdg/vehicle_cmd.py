@@ -10,6 +10,7 @@ import contextlib
 import logging
 import threading
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -20,12 +21,13 @@ from pdg import links
 from pdg.closed_loop import ic_rng
 from pdg.links import LinkOptions, vehicle_codec, vehicle_transport
 from pdg.service_cmd import install_stop_handlers
+from protocol.faults import FaultyTransport
 from protocol.link import MavlinkLink
 from protocol.zenoh_transport import open_session
 from service.guidance import DEFAULT_LAW
 from sim_vehicle.failsafe import FailsafeConfig
 from sim_vehicle.fleet import can_fly_together, fly_fleet
-from sim_vehicle.ground import GroundStation, ground_params
+from sim_vehicle.ground import GROUND_LINK_ID, GroundStation, ground_params
 from sim_vehicle.runtime import VehicleConfig, VehicleRuntime, write_summary
 from sim_vehicle.scenario import InitialState, Scenario, load_scenario
 from sim_vehicle.tlog import TlogWriter
@@ -46,6 +48,8 @@ class VehicleRunConfig:
     hold_s: float = 0.5
     name_prefix: str = "lander"
     first_system_id: int = 1
+    system_ids: tuple[int, ...] | None = None
+    """One MAVLink system id per IC of ``ics``; ``None``: ``first_system_id + ic``."""
     law_label: str = DEFAULT_LAW
     out_dir: Path = Path("out")
     disturbance: bool = True
@@ -73,7 +77,8 @@ def ground_station(
     else:  # a GCS on another machine: listen on every interface for its requests
         bind = ("0.0.0.0", 0)
     params = ground_params(system_id, config.hold_s, scenario)
-    return GroundStation(system_id, bind, (host, port + ic), params=params)
+    signing = config.link.signing(GROUND_LINK_ID)  # signed like the guidance link, or not
+    return GroundStation(system_id, bind, (host, port + ic), signing, params=params)
 
 
 def link_fault_rng(config: VehicleRunConfig, ic: int) -> np.random.Generator:
@@ -132,6 +137,8 @@ def open_flight(
     """Open vehicle ``ic``'s tlog, transport and ground endpoint on ``stack``."""
     name = vehicle_name(config.name_prefix, config.case_id, ic)
     system_id = config.first_system_id + ic
+    if config.system_ids is not None and config.ics is not None:
+        system_id = config.system_ids[config.ics.index(ic)]
     vc = VehicleConfig(
         name=name,
         system_id=system_id,
@@ -153,7 +160,7 @@ def open_flight(
     stack.enter_context(transport)
     ground = stack.enter_context(ground_station(config, scenario, ic, system_id))
     # downlink faults on what the vehicle sends, uplink on what it receives; the wrapper owns
-    # only ``transport``, which the stack closes. Outages count wall seconds from here.
+    # only ``transport``, which the stack closes.
     faulty = links.with_link_faults(config.link, transport, link_fault_rng(config, ic))
     link = MavlinkLink(faulty, vehicle_codec(config.link, system_id), tlog.write)
     runtime = VehicleRuntime(
@@ -165,29 +172,55 @@ def open_flight(
         after_sample=tlog.flush,
         ground=ground,
     )
+    if isinstance(faulty, FaultyTransport):  # outages are placed on the descent's sim clock
+        faulty.set_outage_clock(lambda: runtime.descent_time_s)
     return Flight(config, initial, runtime, ground, started)
 
 
 def fly_all(config: VehicleRunConfig, stop: threading.Event) -> list[dict[str, Any]]:
-    """Fly every IC of the run: one thread for all when their transports allow (zenoh), else
-    a thread each (UDP). Returns the summaries in IC order."""
-    scenario = load_scenario(config.scenario_path)
-    if not config.disturbance:
-        scenario = replace(scenario, disturbance=scenario.disturbance.off)
-    n = len(scenario.case(config.case_id).initial_states)
-    ics = config.ics if config.ics is not None else tuple(range(n))
+    """Fly every IC of the run; returns the summaries in IC order (see :func:`fly_runs`)."""
+    return fly_runs([config], stop)[0]
+
+
+def fly_runs(
+    configs: Sequence[VehicleRunConfig],
+    stop: threading.Event,
+    watch: Callable[[list[VehicleRuntime]], None] | None = None,
+) -> list[list[dict[str, Any]]]:
+    """Fly every IC of every run as one fleet: one thread for all when their transports allow
+    (zenoh, one session: the first run's), else a thread each (UDP). The runs may differ in
+    everything but the transport (link faults, names, system ids, output folders).
+
+    ``watch``, if given, runs on a thread of its own with every vehicle's runtime while they
+    fly (``pdg faults`` uses it to restart the service mid-descent). Returns the summaries per
+    run, in IC order.
+    """
+    planned: list[tuple[VehicleRunConfig, Scenario, int]] = []
+    for config in configs:
+        scenario = load_scenario(config.scenario_path)
+        if not config.disturbance:
+            scenario = replace(scenario, disturbance=scenario.disturbance.off)
+        n = len(scenario.case(config.case_id).initial_states)
+        ics = config.ics if config.ics is not None else tuple(range(n))
+        planned.extend((config, scenario, ic) for ic in ics)
+    first = configs[0]
     with contextlib.ExitStack() as stack:
         session = None
-        if config.link.transport == "zenoh":
-            session = open_session(config.link.zenoh("vehicle"))
+        if first.link.transport == "zenoh":
+            session = open_session(first.link.zenoh("vehicle"))
             stack.callback(session.close)
-        # realtime: the vehicles' samples are spread evenly over one sample period
-        period = scenario.mission.dt_s / config.speed if config.mode == "realtime" else 0.0
-        flights = [
-            open_flight(stack, config, scenario, ic, session, period * k / len(ics))
-            for k, ic in enumerate(ics)
-        ]
+        flights = []
+        for k, (config, scenario, ic) in enumerate(planned):
+            # realtime: the vehicles' samples are spread evenly over one sample period
+            period = scenario.mission.dt_s / config.speed if config.mode == "realtime" else 0.0
+            flights.append(
+                open_flight(stack, config, scenario, ic, session, period * k / len(planned))
+            )
         runtimes = [f.runtime for f in flights]
+        watcher = None
+        if watch is not None:
+            watcher = threading.Thread(target=watch, args=(runtimes,), daemon=True)
+            watcher.start()
         if can_fly_together(runtimes):
             fly_fleet(runtimes, stop)
         else:
@@ -196,7 +229,10 @@ def fly_all(config: VehicleRunConfig, stop: threading.Event) -> list[dict[str, A
                 t.start()
             for t in threads:
                 t.join()
-        return [f.finish() for f in flights]
+        if watcher is not None:
+            watcher.join()
+        summaries = [f.finish() for f in flights]
+    return [[s for s, f in zip(summaries, flights, strict=True) if f.config is c] for c in configs]
 
 
 def run(config: VehicleRunConfig, stop: threading.Event | None = None) -> int:

@@ -85,6 +85,7 @@ SETPOINT_TYPE_MASK_FORCE = SETPOINT_TYPE_MASK_ACCELERATION | mav.POSITION_TARGET
 """type_mask of a force setpoint (3647): the acceleration mask plus the FORCE bit (512)."""
 
 _UINT32_MAX = 2**32 - 1
+_F32 = struct.Struct("<f")
 
 
 # --- wire resolution --------------------------------------------------------------------------
@@ -99,10 +100,13 @@ def wire_float32(x: float | Array) -> float | Array:
 
     Values beyond the float32 range become ``inf``, which the codec refuses to encode.
     """
-    with np.errstate(over="ignore"):
-        if isinstance(x, np.ndarray):
+    if isinstance(x, np.ndarray):
+        with np.errstate(over="ignore"):
             return np.asarray(x, dtype=np.float64).astype(np.float32).astype(np.float64)
-        return float(np.float32(x))
+    try:  # the same C cast as numpy's, without its error-state context: this runs per field
+        return float(_F32.unpack(_F32.pack(x))[0])
+    except OverflowError:  # beyond float32: numpy gives inf
+        return math.inf if x > 0 else -math.inf
 
 
 def time_ms(time_s: float) -> int:
@@ -554,6 +558,9 @@ class Codec:
             raise DecodeError("bad_crc", f"message id {msg_id}")
         if self._checker is not None:
             self._checker.check(frame, signed, system_id, component_id)
+        if msg_id in _STATE_HALVES:  # every state: skip pymavlink's generic decode
+            part = _state_half(msg_type, frame[HEADER_LEN : HEADER_LEN + payload_len])
+            return Decoded(system_id, component_id, part, seq, signed)
         try:
             msg = self._parser.decode(bytearray(frame))
         except mav.MAVError as exc:
@@ -573,18 +580,6 @@ class Codec:
 
     def _to_domain(self, msg: Any, msg_id: int) -> Incoming | Part:
         name = msg.get_type()
-        if name == "LOCAL_POSITION_NED":
-            _finite(name, msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
-            if msg.y != 0.0 or msg.vy != 0.0:
-                raise DecodeError("out_of_plane", f"{name} east {msg.y}, {msg.vy}")
-            return PositionPart(
-                msg.time_boot_ms,
-                np.array([msg.x, -msg.z], dtype=np.float64),
-                np.array([msg.vx, -msg.vz], dtype=np.float64),
-            )
-        if name == "PDG_MASS":
-            _finite(name, msg.mass_kg, msg.propellant_kg)
-            return MassPart(msg.time_boot_ms, float(msg.mass_kg), float(msg.propellant_kg))
         if name == "PDG_VEHICLE":
             part = VehiclePart(
                 msg.wet_mass_kg,
@@ -661,6 +656,30 @@ class Codec:
         return command
 
 
+_STATE_HALVES = frozenset((mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_PDG_MASS))
+
+
+def _state_half(msg_type: Any, payload: bytes) -> PositionPart | MassPart:
+    """LOCAL_POSITION_NED or PDG_MASS from a checked frame's payload, read as pymavlink's
+    decode reads it (trailing zeros restored, fields in wire order, which for these all-4-byte
+    messages is their declared order)."""
+    size = msg_type.unpacker.size
+    values = msg_type.unpacker.unpack(payload[:size].ljust(size, b"\0"))
+    if msg_type.msgname == "LOCAL_POSITION_NED":
+        time_boot_ms, x, y, z, vx, vy, vz = values
+        _finite(msg_type.msgname, x, y, z, vx, vy, vz)
+        if y != 0.0 or vy != 0.0:
+            raise DecodeError("out_of_plane", f"LOCAL_POSITION_NED east {y}, {vy}")
+        return PositionPart(
+            time_boot_ms,
+            np.array([x, -z], dtype=np.float64),
+            np.array([vx, -vz], dtype=np.float64),
+        )
+    time_boot_ms, mass_kg, propellant_kg = values
+    _finite(msg_type.msgname, mass_kg, propellant_kg)
+    return MassPart(time_boot_ms, float(mass_kg), float(propellant_kg))
+
+
 _COMMANDS = frozenset(int(c) for c in Command)
 _RESULTS = frozenset(int(r) for r in CommandResult)
 
@@ -714,6 +733,8 @@ class Assembler:
         else:
             mass = part
         if position is not None and mass is not None:
+            if not pending:  # nothing left waiting: the source needs no slot
+                del self._states[source]
             return VehicleState(
                 position.time_ms / 1000.0,
                 position.r_m,

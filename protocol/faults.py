@@ -23,8 +23,10 @@ delayed outgoing frames that fall due while it waits: the owner must call ``recv
 which every runtime of this project does (vehicles and the service wait in ``recv``).
 
 Release times and outages are read on the injected ``clock`` (seconds; a sim clock, or
-``time.monotonic``, or a fake one in tests). ``recv``'s own timeout is always wall time
-(``time.monotonic``), so a clock that stands still can never make it hang.
+``time.monotonic``, or a fake one in tests); outages may have a clock of their own, such as
+the vehicle's sim clock, so that a window can be placed at a moment of the descent. ``recv``'s
+own timeout is always wall time (``time.monotonic``), so a clock that stands still can never
+make it hang.
 
 Determinism: the fault decisions draw a fixed number of uniforms per frame from a generator of
 their own per direction (spawned from the ``rng`` passed in), and the bits to flip from another.
@@ -54,6 +56,7 @@ from protocol.errors import TransportClosed, TransportTimeout
 from protocol.transport import Datagram, Transport
 
 Clock = Callable[[], float]
+OutageClock = Callable[[], float | None]
 
 FAULT_KINDS = (
     "lost_outage",
@@ -316,8 +319,9 @@ class _Direction(Generic[P]):
         self._order = itertools.count()
         self._held: tuple[float, float, list[bytes], P] | None = None  # own release, deadline
 
-    def offer(self, payload: bytes, peer: P, now: float) -> None:
-        """Apply the faults to one frame and queue what survives."""
+    def offer(self, payload: bytes, peer: P, now: float, outage_now: float | None) -> None:
+        """Apply the faults to one frame and queue what survives; ``outage_now`` is the
+        outage clock's reading (``None``: no outage applies now)."""
         self.counts["frames"] += 1
         f = self.faults
         if f is None:
@@ -331,7 +335,7 @@ class _Direction(Generic[P]):
             self._bad = (
                 bool(u[1] >= ge.p_bad_to_good) if self._bad else bool(u[1] < ge.p_good_to_bad)
             )
-        if f.in_outage(now):
+        if outage_now is not None and f.in_outage(outage_now):
             self.counts["lost_outage"] += 1
             return
         if lost_burst:
@@ -428,8 +432,10 @@ class FaultyTransport(Closing):
     and ``recv_faults`` into what it receives (``None``: that direction passes untouched).
 
     ``rng`` seeds both directions (four generators are spawned from it at construction);
-    ``clock`` times delays and outages. Closing it closes ``inner`` and drops the frames still
-    held. Thread-safe: a lock guards the fault state, never held while waiting on ``inner``.
+    ``clock`` times delays, and outages too unless ``outage_clock`` is given (a clock that may
+    read ``None``: no outage applies then, e.g. a descent's sim clock before the descent
+    starts). Closing it closes ``inner`` and drops the frames still held. Thread-safe: a lock
+    guards the fault state, never held while waiting on ``inner``.
     """
 
     def __init__(
@@ -439,9 +445,11 @@ class FaultyTransport(Closing):
         recv_faults: LinkFaults | None,
         rng: np.random.Generator,
         clock: Clock = time.monotonic,
+        outage_clock: OutageClock | None = None,
     ) -> None:
         self.inner = inner
         self._clock = clock
+        self._outage_clock: OutageClock = outage_clock or clock
         send_rng, send_bits, recv_rng, recv_bits = rng.spawn(4)
         self._send: _Direction[str | None] = _Direction(send_faults, send_rng, send_bits)
         self._recv: _Direction[str] = _Direction(recv_faults, recv_rng, recv_bits)
@@ -455,7 +463,7 @@ class FaultyTransport(Closing):
         with self._lock:
             self._check_open()
             now = self._clock()
-            self._send.offer(bytes(payload), peer, now)
+            self._send.offer(bytes(payload), peer, now, self._outage_clock())
             self._flush_sends(now)
 
     def recv(self, timeout_s: float) -> Datagram:
@@ -489,7 +497,14 @@ class FaultyTransport(Closing):
                 continue
             drained = False
             with self._lock:
-                self._recv.offer(datagram.payload, datagram.peer, self._clock())
+                self._recv.offer(
+                    datagram.payload, datagram.peer, self._clock(), self._outage_clock()
+                )
+
+    def set_outage_clock(self, clock: OutageClock) -> None:
+        """Read outage windows on ``clock`` from now on."""
+        with self._lock:
+            self._outage_clock = clock
 
     def set_notify(self, callback: Callable[[], None] | None) -> None:
         """Call ``callback`` whenever the inner transport queues a frame (it must notify)."""

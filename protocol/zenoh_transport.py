@@ -8,8 +8,10 @@ service processes); each :class:`Datagram`'s ``peer`` is the vehicle name from t
 
 Each endpoint opens its own session from a :class:`ZenohConfig` (or a ``zenoh.Config``), or
 shares one passed as ``session=``; it closes only what it opened (an own session, its
-subscriber, publishers and matching listeners). zenoh callbacks only copy the payload into a
-:class:`BoundedInbox` and return: they never block and never call zenoh.
+subscriber, publishers and matching listeners). A vehicle's zenoh callbacks only copy the
+payload into a :class:`BoundedInbox` and return: they never block and never call zenoh. The
+service, which hears every vehicle, takes its samples from a zenoh ring channel on its own
+thread instead, so zenoh's threads never wait for the GIL (see :class:`ZenohServiceTransport`).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import json
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +33,12 @@ from protocol.errors import TransportClosed, TransportError, TransportTimeout
 from protocol.transport import BoundedInbox, Datagram, MemoryBus
 
 Mode = Literal["peer", "client", "router"]
+SERVICE_POLL_S = 0.0005
+"""How long the service's ``recv`` sleeps between looks at an empty ring channel [s]..."""
+SERVICE_IDLE_POLL_S = 0.002
+"""...and once nothing has come for ``SERVICE_IDLE_AFTER_S`` (an idle service then costs
+about 2 % of a core rather than 5 %)."""
+SERVICE_IDLE_AFTER_S = 0.05
 _MODES = ("peer", "client", "router")
 DEFAULT_EMBEDDED_PORT = 7448
 """The embedded default's loopback port (zenohd's own default is 7447)."""
@@ -259,6 +268,13 @@ class ZenohServiceTransport(_ZenohEndpoint):
 
     Publishers to ``pdg/<peer>/mavlink/in`` are declared on first use and cached. Give
     ``session_config`` to open a session, or ``session=`` to share one.
+
+    Received samples wait in a zenoh ring channel of ``inbox_capacity`` (when full the oldest
+    is dropped, uncounted: ``dropped`` stays 0) that :meth:`recv` drains on the caller's
+    thread, sleeping ``SERVICE_POLL_S`` (idle: ``SERVICE_IDLE_POLL_S``) between looks while it
+    is empty. A Python callback per sample would make zenoh's receive threads take the GIL from
+    the service loop for every frame, and each ``put`` of the loop then waits on them: measured
+    with ``pdg capacity`` at 150 vehicles, that left 2 to 10 times as many states answered late.
     """
 
     def __init__(
@@ -272,11 +288,13 @@ class ZenohServiceTransport(_ZenohEndpoint):
         super().__init__(session_config, session, inbox_capacity)
         self.key_expr = key_expr
         self._publishers: dict[str, tuple[Any, _MatchWatch]] = {}
+        self._last_frame_s = 0.0  # monotonic time the last sample was taken
         self.foreign_keys = 0
         try:
-            self._entities.append(
-                self._session.declare_subscriber(key_expr, direct_callback(self._on_sample))
+            self._subscriber = self._session.declare_subscriber(
+                key_expr, zenoh.handlers.RingChannel(inbox_capacity)
             )
+            self._entities.append(self._subscriber)
         except zenoh.ZError as exc:
             self.close()
             raise TransportError(f"cannot subscribe {key_expr}: {exc}") from None
@@ -284,13 +302,31 @@ class ZenohServiceTransport(_ZenohEndpoint):
             self.close()
             raise
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        try:
-            peer = keys.vehicle_of(str(sample.key_expr))
-        except ValueError:
-            self.foreign_keys += 1
-            return
-        self._enqueue(peer, sample)
+    def recv(self, timeout_s: float) -> Datagram:
+        """Next frame; raises :class:`TransportTimeout` when none arrives in time."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self._closed:
+                raise TransportClosed("zenoh endpoint closed")
+            sample = self._subscriber.try_recv()
+            if sample is None:
+                now = time.monotonic()
+                if now >= deadline:
+                    raise TransportTimeout(f"no frame within {timeout_s} s")
+                idle = now - self._last_frame_s > SERVICE_IDLE_AFTER_S
+                time.sleep(min(SERVICE_IDLE_POLL_S if idle else SERVICE_POLL_S, deadline - now))
+                continue
+            self._last_frame_s = time.monotonic()
+            if sample.kind == zenoh.SampleKind.PUT:
+                try:
+                    peer = keys.vehicle_of(str(sample.key_expr))
+                except ValueError:
+                    self.foreign_keys += 1
+                    continue
+                return Datagram(peer, sample.payload.to_bytes())
+
+    def set_notify(self, callback: Callable[[], None] | None) -> None:
+        raise NotImplementedError("the service endpoint is polled, it does not notify")
 
     def _publisher_for(self, peer: str) -> tuple[Any, _MatchWatch]:
         with self._lock:

@@ -32,13 +32,14 @@ class StateGate:
         return reason
 
     def _reason(self, s: VehicleState) -> str | None:
-        values = [s.time_s, s.mass_kg, s.propellant_kg, *s.r_m, *s.v_m_s]
-        if not all(math.isfinite(float(v)) for v in values):
+        r = np.asarray(s.r_m, dtype=float).ravel().tolist()  # plain floats: runs for every state
+        v = np.asarray(s.v_m_s, dtype=float).ravel().tolist()
+        if not all(math.isfinite(float(x)) for x in (s.time_s, s.mass_kg, s.propellant_kg, *r, *v)):
             return "non_finite"
         a = self.announcement
         if (
-            np.max(np.abs(s.r_m)) > MAX_POSITION_M
-            or np.max(np.abs(s.v_m_s)) > MAX_SPEED_M_S
+            max(abs(x) for x in r) > MAX_POSITION_M
+            or max(abs(x) for x in v) > MAX_SPEED_M_S
             or not 0.0 < s.mass_kg <= 1.5 * a.wet_mass_kg
             or not 0.0 <= s.propellant_kg <= s.mass_kg
             or not 0.0 <= s.time_s <= a.tf_s + a.dt_s

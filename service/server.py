@@ -58,6 +58,8 @@ class Peer:
     last_diag_s: float = -1e9
     rejections: Counter[str] = field(default_factory=Counter)
     superseded: int = 0  # states skipped because a newer one was already queued
+    first_state_s: float | None = None  # sim time of the first state this service received
+    first_setpoint_s: float | None = None  # sim time of the first state it answered
 
 
 class GuidanceServer:
@@ -168,6 +170,8 @@ class GuidanceServer:
             )
 
     def _on_state(self, peer: Peer, msg: VehicleState) -> None:
+        if peer.first_state_s is None:
+            peer.first_state_s = msg.time_s
         session = peer.session
         if session is None:
             self._reject(peer, "no_announcement")
@@ -186,6 +190,8 @@ class GuidanceServer:
             self._reject(peer, reason or "rejected")
             return
         self.link.send(setpoint, peer.name, peer.system_id)
+        if peer.first_setpoint_s is None:
+            peer.first_setpoint_s = msg.time_s
         info = session.last_info
         now = self._clock()
         if info is not None and info.residual is not None and now - peer.last_diag_s >= 1.0:
@@ -213,6 +219,8 @@ class GuidanceServer:
             "setpoints": sum(p.session.setpoints_sent for p in self.peers.values() if p.session),
             "rejections": {p.name: dict(p.rejections) for p in self.peers.values()},
             "superseded": sum(p.superseded for p in self.peers.values()),
+            "first_state_s": {p.name: p.first_state_s for p in self.peers.values()},
+            "first_setpoint_s": {p.name: p.first_setpoint_s for p in self.peers.values()},
             "decode_rejections": dict(self.link.rejections),
             "errors": dict(self.errors),
         }

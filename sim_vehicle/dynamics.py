@@ -38,24 +38,6 @@ def clip_to_box(force_n: Array, vehicle: Vehicle) -> Array:
     return np.clip(force_n, -limits, limits)
 
 
-def _derivative(
-    s: tuple[float, ...],
-    t_s: float,
-    fx: float,
-    fz: float,
-    c_m_s: float,
-    g_m_s2: float,
-    d: DisturbanceSample,
-) -> tuple[float, float, float, float, float]:
-    """Right-hand side of eq. (1): r' = v, v' = F/m + g + d, m' = -||F||/c.
-
-    Scalar arithmetic: for a 5-element state it is several times faster than numpy.
-    """
-    dx, dz = d.at_scalar(t_s)
-    m = s[4]
-    return (s[2], s[3], fx / m + dx, fz / m - g_m_s2 + dz, -math.hypot(fx, fz) / c_m_s)
-
-
 def propagate(
     state: TruthState,
     force_n: Array,
@@ -78,25 +60,46 @@ def propagate(
     c = vehicle.exhaust_velocity_m_s
     g = mission.gravity_m_s2
     dry = vehicle.dry_mass_kg
-    s: tuple[float, ...] = (*state.r_m.tolist(), *state.v_m_s.tolist(), float(state.mass_kg))
+    rx, rz = state.r_m.tolist()
+    vx, vz = state.v_m_s.tolist()
+    m = float(state.mass_kg)
+    # eq. (1) written out per RK4 stage on plain floats (several times faster than numpy for a
+    # 5-element state): r' = v, v' = F/m + g + d, m' = -||F||/c. The disturbance is evaluated
+    # once per distinct stage time (the mid-point stages share one, and a sub-step's end is
+    # the next one's start).
+    model = disturbance.model
+    amp, omega = model.amplitude_m_s2, model.frequency_rad_s
+    nx, nz = disturbance.noise_m_s2.tolist()
     t = state.t_s
+    half = 0.5 * h
+    w = h / 6.0
+    wave0 = amp * math.sin(omega * t)
     for i in range(mission.substeps):
-        fx, fz = rows[i] if s[4] > dry else (0.0, 0.0)
-        k1 = _derivative(s, t, fx, fz, c, g, disturbance)
-        k2 = _derivative(_axpy(s, 0.5 * h, k1), t + 0.5 * h, fx, fz, c, g, disturbance)
-        k3 = _derivative(_axpy(s, 0.5 * h, k2), t + 0.5 * h, fx, fz, c, g, disturbance)
-        k4 = _derivative(_axpy(s, h, k3), t + h, fx, fz, c, g, disturbance)
-        w = h / 6.0
-        s = tuple(
-            si + w * (a + 2.0 * b + 2.0 * cc + e)
-            for si, a, b, cc, e in zip(s, k1, k2, k3, k4, strict=True)
-        )
-        s = (*s[:4], max(s[4], dry))
+        fx, fz = rows[i] if m > dry else (0.0, 0.0)
+        mdot = -math.hypot(fx, fz) / c
+        wave1 = amp * math.sin(omega * (t + half))
+        wave2 = amp * math.sin(omega * (t + h))
+        dx0, dz0 = wave0 + nx, wave0 + nz
+        dx1, dz1 = wave1 + nx, wave1 + nz
+        dx2, dz2 = wave2 + nx, wave2 + nz
+        # k1 at s
+        a1, b1 = fx / m + dx0, fz / m - g + dz0
+        # k2 at s + h/2 k1
+        vx2, vz2, m2 = vx + half * a1, vz + half * b1, m + half * mdot
+        a2, b2 = fx / m2 + dx1, fz / m2 - g + dz1
+        # k3 at s + h/2 k2
+        vx3, vz3, m3 = vx + half * a2, vz + half * b2, m + half * mdot
+        a3, b3 = fx / m3 + dx1, fz / m3 - g + dz1
+        # k4 at s + h k3
+        vx4, vz4, m4 = vx + h * a3, vz + h * b3, m + h * mdot
+        a4, b4 = fx / m4 + dx2, fz / m4 - g + dz2
+        rx = rx + w * (vx + 2.0 * vx2 + 2.0 * vx3 + vx4)
+        rz = rz + w * (vz + 2.0 * vz2 + 2.0 * vz3 + vz4)
+        vx = vx + w * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        vz = vz + w * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        m = max(m + w * (mdot + 2.0 * mdot + 2.0 * mdot + mdot), dry)
         t += h
-    r = np.array(s[0:2])
-    v = np.array(s[2:4])
-    return TruthState(t_s=state.t_s + mission.dt_s, r_m=r, v_m_s=v, mass_kg=s[4])
-
-
-def _axpy(s: tuple[float, ...], a: float, k: tuple[float, ...]) -> tuple[float, ...]:
-    return (s[0] + a * k[0], s[1] + a * k[1], s[2] + a * k[2], s[3] + a * k[3], s[4] + a * k[4])
+        wave0 = wave2  # sin(omega t) at the new t
+    r = np.array((rx, rz))
+    v = np.array((vx, vz))
+    return TruthState(t_s=state.t_s + mission.dt_s, r_m=r, v_m_s=v, mass_kg=m)

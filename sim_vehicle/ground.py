@@ -6,7 +6,19 @@ streams HEARTBEAT and SYS_STATUS at 1 Hz (wall clock) and LOCAL_POSITION_NED at 
 ``remote`` (like an autopilot's ``udpout`` to a GCS) and to every ground tool it has heard
 from, then answers what those tools asked in the meantime. It is read-only: parameters cannot
 be set, a mission cannot be uploaded, and the mission commands the guidance uses
-(MISSION_START, DO_FLIGHTTERMINATION) are DENIED here, since this link is unsigned.
+(MISSION_START, DO_FLIGHTTERMINATION) are DENIED here: they belong to the guidance link.
+
+Signing. Ground tools usually hold no key, so with a key configured (``signing``) the station:
+
+- signs everything it sends (link id :data:`GROUND_LINK_ID`): a keyed GCS can authenticate
+  the telemetry, and unkeyed MAVLink 2 parsers (pymavlink, MAVSDK) read signed frames as usual;
+- accepts a correctly signed frame as from a keyed tool, and rejects frames with a bad
+  signature or a replayed timestamp (counted in ``rejected``, the sender not learned);
+- accepts an unsigned frame as from an unkeyed tool (counted in ``unsigned``), but only for
+  reading: the requests that change what the station does (SET_MESSAGE_INTERVAL, a mission
+  upload or clear) are then DENIED. PARAM_SET is refused READ_ONLY to everyone.
+
+Without ``signing`` (``--insecure-no-signing``) nothing is signed and every request is served.
 
 What it answers is what the clients were seen to send when they connect (see the tests):
 
@@ -49,6 +61,7 @@ from protocol.messages import (
     StatusText,
     VehicleState,
 )
+from protocol.signing import Signing
 from protocol.udp_transport import UdpServiceTransport, format_peer
 from sim_vehicle.scenario import Scenario
 
@@ -58,6 +71,7 @@ Address = tuple[str, int]
 Fields = Mapping[str, Any]
 
 GROUND_COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1: MAVSDK looks for an autopilot there
+GROUND_LINK_ID = 0  # vehicle s signs its guidance link as link s (1..255): streams stay apart
 
 # MAVLink ids used here (common.xml).
 _MSG_HEARTBEAT = 0
@@ -84,6 +98,7 @@ _FTP_READ_OPS = frozenset({3, 4, 5, 14, 15, 16})  # list, open RO, read, CRC, bu
 _FTP_ERR_UNKNOWN_COMMAND, _FTP_ERR_FILE_NOT_FOUND = 7, 10
 
 _DEFAULT_INTERVALS_S = {_MSG_LOCAL_POSITION_NED: 0.1, _MSG_SYS_STATUS: 1.0}
+_MISSION_WRITES = frozenset({"MISSION_COUNT", "MISSION_CLEAR_ALL"})
 _MIN_INTERVAL_S = 0.01
 
 
@@ -115,6 +130,8 @@ class GroundCounters:
     """Decoded frames that ask for nothing or for what does not exist (unknown parameter)."""
     rejected: Counter[str] = field(default_factory=Counter)
     """Frames the codec refused, by :class:`~protocol.errors.DecodeError` reason."""
+    unsigned: Counter[str] = field(default_factory=Counter)
+    """With a key: frames taken unsigned (read-only requests), by message name."""
     sent: Counter[str] = field(default_factory=Counter)
     """Frames sent, by message name (once per destination)."""
     errors: Counter[str] = field(default_factory=Counter)
@@ -170,8 +187,9 @@ class GroundStation(Closing):
 
     ``bind``: the local address (port 0: a free one, see :attr:`local_address`). ``remote``:
     where telemetry goes unasked, typically a GCS listening on 14550; None sends only to tools
-    that have sent something here. ``codec``: defaults to an unsigned
-    ``Codec(system_id, 1)``, separate from the guidance link's. ``params``: the read-only
+    that have sent something here. ``signing``: the key and link id to sign with and verify
+    (module docstring); None: unsigned. :attr:`codec` is ``Codec(system_id, 1, signing)``,
+    separate from the guidance link's. ``params``: the read-only
     parameters, in index order (default: just ``PDG_SYSID``). ``clock``: wall time for the
     stream rates, ``time.monotonic`` by default. Tools not heard from for ``peer_timeout_s``
     are dropped; at most ``max_peers`` are kept, and at most ``max_frames_per_sample`` frames
@@ -183,7 +201,7 @@ class GroundStation(Closing):
         system_id: int,
         bind: Address = ("127.0.0.1", 0),
         remote: Address | None = ("127.0.0.1", 14550),
-        codec: Codec | None = None,
+        signing: Signing | None = None,
         *,
         params: Mapping[str, float] | None = None,
         clock: Callable[[], float] = time.monotonic,
@@ -191,9 +209,9 @@ class GroundStation(Closing):
         max_peers: int = 8,
         max_frames_per_sample: int = 64,
     ) -> None:
-        self.codec = codec if codec is not None else Codec(system_id, GROUND_COMPONENT_ID)
-        if self.codec.system_id != system_id:
-            raise ValueError(f"codec system_id {self.codec.system_id} != {system_id}")
+        self.codec = Codec(system_id, GROUND_COMPONENT_ID, signing)
+        # With a key, unsigned frames are read again by a codec that checks no signature.
+        self._unkeyed = None if signing is None else Codec(system_id, GROUND_COMPONENT_ID)
         if params is None:
             params = {"PDG_SYSID": float(system_id)}
         self._params = tuple((str(k), float(v)) for k, v in params.items())
@@ -330,7 +348,7 @@ class GroundStation(Closing):
                 self.counters.errors["recv"] += 1
                 return
             try:
-                decoded = self.codec.decode(datagram.payload)
+                decoded, trusted = self._decode(datagram.payload)
             except DecodeError as err:
                 self.counters.rejected[err.reason] += 1
                 if err.reason in ("mavlink1", "wrong_target"):  # a MAVLink speaker all the same
@@ -339,12 +357,24 @@ class GroundStation(Closing):
             self._heard(datagram.peer, now)
             name = _message_name(decoded)
             self.counters.received[name] += 1
+            if not trusted:
+                self.counters.unsigned[name] += 1
             try:
-                self._answer(decoded, name, datagram.peer)
+                self._answer(decoded, name, datagram.peer, trusted)
             except EncodeError:
                 self.counters.errors["encode"] += 1
 
-    def _answer(self, decoded: Decoded, name: str, peer: str) -> None:
+    def _decode(self, frame: bytes) -> tuple[Decoded, bool]:
+        """The frame, and whether its sender may change anything: it was correctly signed, or
+        no key is configured. Only a frame with no signature at all is retried unkeyed."""
+        try:
+            return self.codec.decode(frame), True
+        except DecodeError as err:
+            if self._unkeyed is None or err.reason != "unsigned":
+                raise
+        return self._unkeyed.decode(frame), False
+
+    def _answer(self, decoded: Decoded, name: str, peer: str, trusted: bool) -> None:
         msg = decoded.message
         if name == "HEARTBEAT":
             return  # the peer is learned; nothing to answer
@@ -355,12 +385,30 @@ class GroundStation(Closing):
             self.counters.answered[f"{name}:{int(msg.command)}"] += 1
             return
         label = None
-        if isinstance(msg, Other) and (handler := self._HANDLERS.get(name)) is not None:
+        if isinstance(msg, Other) and not trusted and self._is_write(name, msg.fields):
+            label = self._deny(decoded, name, msg.fields, peer)
+        elif isinstance(msg, Other) and (handler := self._HANDLERS.get(name)) is not None:
             label = handler(self, decoded, msg.fields, peer)
         if label is None:
             self.counters.ignored[name] += 1
         else:
             self.counters.answered[label] += 1
+
+    @staticmethod
+    def _is_write(name: str, f: Fields) -> bool:
+        """Whether the request changes what the station does (so needs a signature)."""
+        if name in ("COMMAND_LONG", "COMMAND_INT"):
+            return _int_param(f.get("command")) == _CMD_SET_MESSAGE_INTERVAL
+        return name in _MISSION_WRITES
+
+    def _deny(self, decoded: Decoded, name: str, f: Fields, peer: str) -> str:
+        """Refuse an unsigned write request: MISSION_ACK DENIED, or COMMAND_ACK DENIED."""
+        if name in _MISSION_WRITES:
+            self._mission_ack(decoded, f, peer, _MISSION_DENIED)
+            return name
+        command = int(f["command"])
+        self._ack(decoded, command, _RESULT_DENIED, peer)
+        return f"{name}:{command}"
 
     def _ack(self, decoded: Decoded, command: int, result: int, peer: str) -> None:
         frame = self.codec.encode_raw(

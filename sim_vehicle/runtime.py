@@ -240,8 +240,10 @@ class VehicleRuntime:
                 self._event("setpoints stale: holding the last setpoint", MAV_SEVERITY_WARNING)
             elif mode is Mode.FALLBACK:
                 self._event("setpoint loss: onboard fallback law engaged", MAV_SEVERITY_WARNING)
-            else:
+            elif self.counters.modes[Mode.GUIDED.value]:
                 self._event("guidance setpoints restored")
+            else:
+                self._event("guidance setpoints engaged")
         self._mode = mode
         if mode is Mode.FALLBACK or self._latest is None:
             return self._fallback_force(sample)
@@ -265,6 +267,12 @@ class VehicleRuntime:
     def latest_setpoint(self) -> Setpoint | None:
         """The freshest setpoint accepted so far."""
         return self._latest
+
+    @property
+    def descent_time_s(self) -> float | None:
+        """Sim seconds since the descent began (the time of the latest state); ``None`` before
+        the descent and after it. Link-fault outages are placed on this clock."""
+        return self.lander.state.t_s if self._phase is Phase.DESCENDING else None
 
     # -- the event interface: the single-vehicle loop (``run``) and a fleet drive these --------
     @property

@@ -2,11 +2,40 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
+from collections.abc import Mapping
 
 
-def pdg(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+def pdg(
+    *args: str, timeout: float = 60, env: Mapping[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    """``pdg ARGS``; ``env`` replaces the environment (default: inherited, with its key)."""
     return subprocess.run(
-        [sys.executable, "-m", "pdg.cli", *args], capture_output=True, text=True, timeout=timeout
+        [sys.executable, "-m", "pdg.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=None if env is None else dict(env),
     )
+
+
+def pdg_in_group(*args: str, timeout: float) -> subprocess.CompletedProcess[str]:
+    """``pdg ARGS`` in its own process group, so a timeout also ends the service and other
+    processes it started."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "pdg.cli", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        out, err = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.communicate()
+        raise
+    return subprocess.CompletedProcess(process.args, process.returncode, out, err)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from pdg.errors import UnknownLawError
+from pdg.errors import ConfigError, UnknownLawError
 from service.guidance.cone_filter import CriticCone, ZemZevCone
 from service.guidance.convex import Convex  # receding-horizon SOCP; needs the convex extra
 from service.guidance.critic import Critic
@@ -23,12 +23,16 @@ DEFAULT_LAW = CriticCone.name
 
 
 def make_law(name: str, **params: Any) -> GuidanceLaw:
-    """Build the law registered under ``name`` with optional parameter overrides."""
+    """Build the law registered under ``name`` with optional parameter overrides; a parameter
+    the law does not have, or a value it refuses, is a :class:`ConfigError` ``law_params``."""
     try:
         cls = LAWS[name]
     except KeyError:
         raise UnknownLawError(f"unknown law {name!r}; choose one of {sorted(LAWS)}") from None
-    law: GuidanceLaw = cls(**params)
+    try:
+        law: GuidanceLaw = cls(**params)
+    except (TypeError, ValueError) as err:
+        raise ConfigError("law_params", f"{name}: {err}") from None
     return law
 
 

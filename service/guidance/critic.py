@@ -21,6 +21,12 @@ lists every deviation from the paper. In short, per axis i in (x, z):
   which converge for every W > 0. The path does not: a gain away from 1 also scales the
   gravity-carrying part of the demand and bends the descent into the ground (fixed W = 0.9 or
   1.5 crash, measured). The weights are therefore projected onto a narrow trust region.
+* Fuel: the demand is a = k(T) a_zz + (k(T) - 1) g with a_zz the energy-optimal demand, so a
+  gain k > 1 corrects the zero-effort errors early, as the fuel-optimal descent does, while
+  gravity is carried as it is; k falls to 1 over the final seconds, where the energy-optimal
+  demand lands precisely. psi_a becomes psi_a(y)/k, which keeps eq. (23) returning
+  F tanh(W g(y)) with y = m a / F. Worst fuel ratio behind the filter: 1.141 at k = 1, 1.064
+  with the default schedule (docs/critic.md).
 """
 
 from __future__ import annotations
@@ -86,10 +92,12 @@ def _axis_terms(
     slope_c: float,
     mass: tuple[float, float],
     times: tuple[float, float, float, float],
+    gain: tuple[float, float] = (1.0, 0.0),
 ) -> AxisTerms:
     """``critic_regressor`` for one axis in plain floats, the same operations in the same order
     as the array form: y = m a / F, ac = min(|y|, y_c) with atanh(ac) and ln(1 - ac^2) given,
-    slope_c = 1 / (1 - y_c^2), mass = (m, m^2), times = (T, T^2, T^3, T^4)."""
+    slope_c = 1 / (1 - y_c^2), mass = (m, m^2), times = (T, T^2, T^3, T^4), and
+    gain = (k, dk/dt) of the scheduled demand (see :func:`scheduled_gain`)."""
     m, m2 = mass
     T, T2, T3, T4 = times
     # inverse_saturation at y: g and G
@@ -97,32 +105,64 @@ def _axis_terms(
     sign = 1.0 if y > 0.0 else (-1.0 if y < 0.0 else y * 0.0)  # np.sign
     g_y = sign * (atanh_ac + slope_c * excess)
     G_y = ac * atanh_ac + 0.5 * log1m_ac2 + atanh_ac * excess + 0.5 * slope_c * (excess * excess)
-    d_demand_dt = 12.0 * zem / T3 - 8.0 * zev / T2 - 2.0 * g_axis / T
     q = zem - T * zev  # = r* - r + g T^2/2, independent of v
     q2 = q**2
     scale = R * F**2 / (2.0 * m2)
     dpsi_dy = scale * T * g_y
     dpsi_dy_m_F = dpsi_dy * (m / F)
+    psi_a = scale * T * G_y
+    # partial time derivative of the demand a_zz = 6 ZEM/T^2 - 2 ZEV/T
+    d_demand_dt = 12.0 * zem / T3 - 8.0 * zev / T2 - 2.0 * g_axis / T
+    dpsi_a_dt = -scale * G_y + dpsi_dy_m_F * d_demand_dt
+    k, dk_dt = gain
+    if k != 1.0 or dk_dt != 0.0:
+        # demand k a_zz + (k - 1) g and psi_a / k: dpsi_a/dx keeps its form (dy/dx carries k,
+        # the 1/k takes it out again, so eq. (23) still returns F tanh(W g(y)))
+        d_demand_dt = k * d_demand_dt + dk_dt * (6.0 * zem / T2 - 2.0 * zev / T + g_axis)
+        dpsi_a_dt = (-scale * G_y + dpsi_dy_m_F * d_demand_dt) / k - dk_dt * psi_a / k**2
+        psi_a = psi_a / k
     return (
-        scale * T * G_y,
+        psi_a,
         3.0 * R * q2 / T3,
         dpsi_dy_m_F * (-6.0 / T2),
         dpsi_dy_m_F * (-4.0 / T),
         -6.0 * R * q / T3,
-        -scale * G_y + dpsi_dy_m_F * d_demand_dt,
+        dpsi_a_dt,
         3.0 * R * (-2.0 * q * g_axis * T / T3 + 3.0 * q2 / T4),
     )
 
 
+def scheduled_gain(t_go: float, schedule: tuple[float, float, float]) -> tuple[float, float]:
+    """(k, dk/dt) of the demand's gain: k = k0 for t_go >= T_hi, 1 for t_go <= T_lo, linear in
+    t_go between, with ``schedule`` = (k0, T_lo, T_hi); dk/dt = -dk/dT_go."""
+    k0, t_lo, t_hi = schedule
+    if k0 == 1.0 or t_go <= t_lo:
+        return 1.0, 0.0
+    if t_go >= t_hi:
+        return k0, 0.0
+    slope = (k0 - 1.0) / (t_hi - t_lo)
+    return 1.0 + slope * (t_go - t_lo), -slope
+
+
 def _regressor_inputs(
-    observation: Observation, problem: GuidanceProblem, T: float, y_c: float
+    observation: Observation,
+    problem: GuidanceProblem,
+    T: float,
+    y_c: float,
+    k: float = 1.0,
 ) -> tuple[tuple[float, float, float, float], tuple[float, float, float, float], float, float]:
-    """(ZEM_x, ZEM_z, ZEV_x, ZEV_z), (y_x, y_z, ac_x, ac_z), T^2, m^2 with y_i = m a_i / F_i,max,
-    a = 6 ZEM/T^2 - 2 ZEV/T the energy-optimal demand and ac_i = min(|y_i|, y_c)."""
+    """(ZEM_x, ZEM_z, ZEV_x, ZEV_z), (y_x, y_z, ac_x, ac_z), T^2, m^2 with y_i = m a_i / F_i,max
+    and ac_i = min(|y_i|, y_c). The demand is a = k a_zz + (k - 1) g: a_zz = 6 ZEM/T^2 - 2 ZEV/T
+    is the energy-optimal demand (gravity folded in), and a gain k > 1 scales its correction
+    of the zero-effort errors but not the part that carries gravity."""
     zem_x, zem_z, zev_x, zev_z = zero_effort_components(observation, problem, T)
     m, T2 = observation.mass_kg, T**2
-    yx = m * (6.0 * zem_x / T2 - 2.0 * zev_x / T) / problem.fx_max_n
-    yz = m * (6.0 * zem_z / T2 - 2.0 * zev_z / T) / problem.fz_max_n
+    ax = 6.0 * zem_x / T2 - 2.0 * zev_x / T
+    az = 6.0 * zem_z / T2 - 2.0 * zev_z / T
+    if k != 1.0:
+        ax, az = k * ax, k * az + (k - 1.0) * -problem.gravity_m_s2
+    yx = m * ax / problem.fx_max_n
+    yz = m * az / problem.fz_max_n
     # np.minimum: a NaN stays NaN
     return (zem_x, zem_z, zev_x, zev_z), (yx, yz, min(abs(yx), y_c), min(abs(yz), y_c)), T2, m**2
 
@@ -139,8 +179,10 @@ def _regressor_axes(
     m2: float,
     atanh_ac: Sequence[float],
     log1m_ac2: Sequence[float],
+    gain: tuple[float, float] = (1.0, 0.0),
 ) -> tuple[AxisTerms, AxisTerms]:
-    """Both axes of the regressor from ``_regressor_inputs`` and atanh/ln(1 - .^2) of ac."""
+    """Both axes of the regressor from ``_regressor_inputs`` (made with gain k) and
+    atanh/ln(1 - .^2) of ac; ``gain`` = (k, dk/dt)."""
     zem_x, zem_z, zev_x, zev_z = errors
     yx, yz, acx, acz = ratios
     slope_c = 1.0 / (1.0 - y_c**2)
@@ -151,8 +193,8 @@ def _regressor_axes(
     ax, az = atanh_ac[0], atanh_ac[1]
     lx, lz = log1m_ac2[0], log1m_ac2[1]
     return (
-        _axis_terms(zem_x, zev_x, 0.0, fx, Rx, yx, acx, ax, lx, slope_c, mass, times),
-        _axis_terms(zem_z, zev_z, gz, fz, Rz, yz, acz, az, lz, slope_c, mass, times),
+        _axis_terms(zem_x, zev_x, 0.0, fx, Rx, yx, acx, ax, lx, slope_c, mass, times, gain),
+        _axis_terms(zem_z, zev_z, gz, fz, Rz, yz, acz, az, lz, slope_c, mass, times, gain),
     )
 
 
@@ -170,9 +212,12 @@ def critic_regressor(
     t_go_s: float,
     r_weights: Array,
     y_c: float,
+    schedule: tuple[float, float, float] = (1.0, 0.0, 0.0),
 ) -> tuple[Array, Array, Array]:
-    """psi (4,), dpsi/dx (4x4) and dpsi/dt (4,) for x = [rx, rz, vx, vz], mass held fixed."""
-    errors, ratios, T2, m2 = _regressor_inputs(observation, problem, t_go_s, y_c)
+    """psi (4,), dpsi/dx (4x4) and dpsi/dt (4,) for x = [rx, rz, vx, vz], mass held fixed;
+    ``schedule`` is the demand's gain schedule (:func:`scheduled_gain`)."""
+    gain = scheduled_gain(t_go_s, schedule)
+    errors, ratios, T2, m2 = _regressor_inputs(observation, problem, t_go_s, y_c, gain[0])
     atanh_ac, log1m_ac2 = atanh_log1m_sq(ratios[2:])
     x, z = _regressor_axes(
         observation,
@@ -186,6 +231,7 @@ def critic_regressor(
         m2,
         atanh_ac,
         log1m_ac2,
+        gain,
     )
     psi = np.array([x[0], x[1], z[0], z[1]])
     return psi, _jacobian(x, z), np.array([x[5], x[6], z[5], z[6]])
@@ -206,7 +252,10 @@ class Critic:
     Defaults: R = (0.5, 0.8) as in Sec. 4; W(0) = 1; cl = 0.1; adaptation gain 0.05; weights
     projected onto the trust region [0.98, 1.1] (docs/critic.md says why it is narrow);
     y_c = 0.999; the paper's barrier (10) with sigma1 = sigma2 = 1;
-    w in Xi is gravity plus the disturbance estimated from velocity samples and own commands.
+    w in Xi is gravity plus the disturbance estimated from velocity samples and own commands;
+    the demand's gain schedule (k0, T_lo, T_hi) = (4, 5 s, 15 s): the zero-effort errors are
+    corrected four times harder until 15 s to go, the energy-optimal demand from 5 s to go
+    (``scheduled_gain``; (1, 0, 0) is the unscheduled critic).
 
     The per-sample arithmetic is on plain floats (two axes, four weights); numpy does the
     transcendentals, the matrix products and the eigen-decomposition, so the results are
@@ -226,6 +275,14 @@ class Critic:
     w_source: Literal["estimated", "gravity"] = "estimated"
     barrier_floor_m: float = 1e-3
     t_go_floor_s: float = 0.05
+    gain_schedule: tuple[float, float, float] = (4.0, 5.0, 15.0)
+
+    def __post_init__(self) -> None:
+        k0, t_lo, t_hi = self.gain_schedule
+        if not k0 >= 1.0:
+            raise ValueError(f"gain_schedule k0 must be >= 1, got {k0}")
+        if k0 != 1.0 and not 0.0 <= t_lo < t_hi:
+            raise ValueError(f"gain_schedule needs 0 <= T_lo < T_hi, got {t_lo}, {t_hi}")
 
     def reset(self, problem: GuidanceProblem, observation: Observation) -> CriticState:
         return CriticState(AdaptiveState.start(np.ones(N_WEIGHTS)), None, np.zeros(2))
@@ -278,7 +335,8 @@ class Critic:
         self, state: CriticState, observation: Observation, problem: GuidanceProblem
     ) -> tuple[CriticState, Array, StepInfo]:
         T = time_to_go_s(problem, observation.t_s, self.t_go_floor_s)
-        errors, ratios, T2, m2 = _regressor_inputs(observation, problem, T, self.y_c)
+        gain = scheduled_gain(T, self.gain_schedule)
+        errors, ratios, T2, m2 = _regressor_inputs(observation, problem, T, self.y_c, gain[0])
         acx, acz = ratios[2], ratios[3]
         d_hat = disturbance_components(state.previous, observation, state.last_force_n, problem)
         fx_max, fz_max = problem.fx_max_n, problem.fz_max_n
@@ -306,7 +364,7 @@ class Critic:
             )
         x, z = _regressor_axes(
             observation, problem, T, self.r_weights, self.y_c, errors, ratios, T2, m2,
-            atanh_v, log1m_v2,
+            atanh_v, log1m_v2, gain,
         )  # fmt: skip
         # eq. (23) on dV/dv = m^2 W^T dpsi/dv: only the saturation rows depend on v
         w_xa, _, w_za, _ = adaptive.weights.tolist()

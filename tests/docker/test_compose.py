@@ -8,7 +8,6 @@ import json
 import os
 import queue
 import re
-import secrets
 import shutil
 import signal
 import subprocess
@@ -19,6 +18,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from protocol.codec import CRC_LEN, HEADER_LEN, IFLAG_SIGNED
+from protocol.signing import SIGNATURE_BLOCK_LEN
 from tests.docker.conftest import (
     COMPOSE_FILE,
     DOCKER,
@@ -28,6 +29,7 @@ from tests.docker.conftest import (
     LoopbackConfigs,
     compose_services,
 )
+from tests.pdg_command import pdg
 
 INSTALL_HINT = "apt-get install -y --no-install-recommends docker-compose"
 
@@ -102,10 +104,32 @@ def test_normalised_commands_reads_both_compose_layouts() -> None:
     assert normalised_commands(v1) == normalised_commands(v2) == {"a": ("run", "2")}
 
 
-@pytest.mark.timeout(60)
-def test_compose_file_validates() -> None:
+def generated_key(tmp_path: Path) -> str:
+    """A key made the way docker/compose.yaml says: ``pdg keygen FILE``, then its contents."""
+    key_file = tmp_path / "mavlink.key"
+    done = pdg("keygen", str(key_file))
+    assert done.returncode == 0, done.stderr
+    return key_file.read_text().strip()
+
+
+@pytest.mark.timeout(90)
+def test_compose_file_validates(tmp_path: Path) -> None:
     exe = docker_compose()
-    env = {k: v for k, v in os.environ.items() if k != "PDG_MAVLINK_KEY"}
+    # Signing is on: without a key in the environment compose refuses the file.
+    keyless = {k: v for k, v in os.environ.items() if k != "PDG_MAVLINK_KEY"}
+    refused = subprocess.run(
+        [exe, "-f", str(COMPOSE_FILE), "config"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=50,
+        env=keyless,
+    )
+    assert refused.returncode != 0
+    assert "set PDG_MAVLINK_KEY" in refused.stderr, refused.stderr
+    key = generated_key(tmp_path)
+    assert key not in COMPOSE_FILE.read_text()
+    env = {**keyless, "PDG_MAVLINK_KEY": key}
     done = subprocess.run(
         [exe, "-f", str(COMPOSE_FILE), "config"],
         cwd=ROOT,
@@ -140,6 +164,7 @@ def test_compose_file_validates() -> None:
     assert _option(vehicles, "--zenoh-config") == "/etc/pdg/zenoh-vehicle.json5"
     assert _option(vehicles, "--out") == "/out"
     assert "image: eclipse/zenoh:" in done.stdout
+    assert done.stdout.count(f"PDG_MAVLINK_KEY: {key}") == 2  # guidance and vehicles
 
 
 def _option(command: tuple[str, ...], flag: str) -> str:
@@ -244,6 +269,20 @@ def _start_router(config: Path, env: dict[str, str]) -> subprocess.Popen[str]:
         raise AssertionError("the zenoh router did not start:\n" + "".join(seen)) from None
 
 
+def tlog_frames(data: bytes) -> list[bytes]:
+    """The MAVLink 2 frames of a tlog: each after its 8-byte timestamp."""
+    frames, pos = [], 0
+    while pos < len(data):
+        start = pos + 8
+        signed = data[start + 2] & IFLAG_SIGNED
+        end = (
+            start + HEADER_LEN + data[start + 1] + CRC_LEN + (SIGNATURE_BLOCK_LEN if signed else 0)
+        )
+        frames.append(data[start:end])
+        pos = end
+    return frames
+
+
 def _local_argv(
     command: tuple[str, ...], mounts: dict[str, str], local: dict[str, Path]
 ) -> list[str]:
@@ -256,7 +295,7 @@ def _local_argv(
     return argv
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(90)
 def test_process_topology(tmp_path: Path, loopback_configs: LoopbackConfigs) -> None:
     services = compose_services(COMPOSE_FILE.read_text())
     out = tmp_path / "out"
@@ -270,8 +309,8 @@ def test_process_topology(tmp_path: Path, loopback_configs: LoopbackConfigs) -> 
     # Two landers of the case instead of all twenty keep this test short.
     vehicles_argv += ["--ic", "0,1", "--start-timeout", "20"]
     guidance_argv += ["--stats", str(tmp_path / "service.json")]
-    # compose hands both sides the same signing key; so does this test.
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "PDG_MAVLINK_KEY": secrets.token_hex(32)}
+    # compose hands both sides the same signing key in PDG_MAVLINK_KEY; so does this test.
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "PDG_MAVLINK_KEY": generated_key(tmp_path)}
 
     router = _start_router(loopback_configs.router, env)
     started: list[_Process] = []
@@ -296,9 +335,16 @@ def test_process_topology(tmp_path: Path, loopback_configs: LoopbackConfigs) -> 
             assert summary["precise"] is True, (name, summary)
             assert summary["miss_m"] < 1.0, (name, summary["miss_m"])
 
+        for tlog in sorted(out.glob("*.tlog")):  # both directions, every frame signed
+            flags = [frame[2] for frame in tlog_frames(tlog.read_bytes())]
+            assert flags, tlog
+            assert all(f & IFLAG_SIGNED for f in flags), tlog
+
         assert guidance.popen.poll() is None, "the service exited early\n" + guidance.tail()
         assert guidance.terminate_within(5) == 0, guidance.tail()
         assert (tmp_path / "service.json").is_file(), guidance.tail()
+        stats = json.loads((tmp_path / "service.json").read_text())
+        assert stats["decode_rejections"] == {}, stats
         assert router.poll() is None, "the router exited early"
         router.send_signal(signal.SIGTERM)
         assert router.wait(timeout=5) == 0

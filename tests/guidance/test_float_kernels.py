@@ -107,12 +107,27 @@ def ref_barrier(r_m: np.ndarray, sigma1: float, sigma2: float, floor_m: float) -
     return sigma1 / cone + sigma2 / height
 
 
+def ref_gain(t_go: float, schedule: tuple[float, float, float]) -> tuple[float, float]:
+    k0, t_lo, t_hi = schedule
+    if k0 == 1.0 or t_go <= t_lo:
+        return 1.0, 0.0
+    if t_go >= t_hi:
+        return k0, 0.0
+    return 1.0 + (k0 - 1.0) / (t_hi - t_lo) * (t_go - t_lo), -(k0 - 1.0) / (t_hi - t_lo)
+
+
 def ref_regressor(
-    obs: Observation, t_go_s: float, r_weights: np.ndarray, y_c: float
+    obs: Observation,
+    t_go_s: float,
+    r_weights: np.ndarray,
+    y_c: float,
+    schedule: tuple[float, float, float] = (1.0, 0.0, 0.0),
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     zem, zev = zero_effort_errors(obs, PROBLEM, t_go_s)
     g_vec, m, fmax, T = PROBLEM.gravity_vector_m_s2, obs.mass_kg, PROBLEM.thrust_max_n, t_go_s
-    demand = 6.0 * zem / T**2 - 2.0 * zev / T
+    k, dk = ref_gain(T, schedule)
+    a_zz = 6.0 * zem / T**2 - 2.0 * zev / T
+    demand = a_zz if k == 1.0 else k * a_zz + (k - 1.0) * g_vec
     d_demand_dt = 12.0 * zem / T**3 - 8.0 * zev / T**2 - 2.0 * g_vec / T
     g, G, _ = inverse_saturation(m * demand / fmax, y_c)
     q = zem - T * zev
@@ -126,6 +141,10 @@ def ref_regressor(
         jac[a, i] = dpsi_dy * (m / F) * (-6.0 / T**2)
         jac[a, 2 + i] = dpsi_dy * (m / F) * (-4.0 / T)
         dpsi_dt[a] = -scale * G[i] + dpsi_dy * (m / F) * d_demand_dt[i]
+        if k != 1.0 or dk != 0.0:  # the scheduled demand, and psi_a / k
+            rate = k * d_demand_dt[i] + dk * (a_zz[i] + g_vec[i])
+            dpsi_dt[a] = (-scale * G[i] + dpsi_dy * (m / F) * rate) / k - dk * psi[a] / k**2
+            psi[a] = psi[a] / k
         psi[h] = 3.0 * R * q[i] ** 2 / T**3
         jac[h, i] = -6.0 * R * q[i] / T**3
         dpsi_dt[h] = 3.0 * R * (-2.0 * q[i] * g_vec[i] * T / T**3 + 3.0 * q[i] ** 2 / T**4)
@@ -213,7 +232,7 @@ class RefCritic(Critic):
             adaptive = AdaptiveState(stepped.eta1, stepped.eta2, weights)
             residual = float(state.adaptive.weights @ xi + theta)
         t_go = time_to_go_s(problem, observation.t_s, self.t_go_floor_s)
-        _, jac, dpsi_dt = ref_regressor(observation, t_go, R, self.y_c)
+        _, jac, dpsi_dt = ref_regressor(observation, t_go, R, self.y_c, self.gain_schedule)
         m = observation.mass_kg
         force, _ = ref_control(m**2 * (jac[:, 2:].T @ adaptive.weights), m, R)
         info = StepInfo(adaptive.weights.copy(), residual, d_hat)
@@ -354,13 +373,21 @@ def observations(draw: st.DrawFn) -> Observation:
     y_c=st.sampled_from([0.999, 0.9, 0.5]),
     rx=st.floats(0.05, 5.0),
     rz=st.floats(0.05, 5.0),
+    schedule=st.sampled_from([(1.0, 0.0, 0.0), (4.0, 5.0, 15.0), (2.5, 3.0, 30.0)]),
 )
 def test_critic_regressor_is_bit_identical(
-    obs: Observation, t_go: float, y_c: float, rx: float, rz: float
+    obs: Observation,
+    t_go: float,
+    y_c: float,
+    rx: float,
+    rz: float,
+    schedule: tuple[float, float, float],
 ) -> None:
     R = np.array([rx, rz])
     for got, expected in zip(
-        critic_regressor(obs, PROBLEM, t_go, R, y_c), ref_regressor(obs, t_go, R, y_c), strict=True
+        critic_regressor(obs, PROBLEM, t_go, R, y_c, schedule),
+        ref_regressor(obs, t_go, R, y_c, schedule),
+        strict=True,
     ):
         np.testing.assert_array_equal(got, expected)
 
@@ -453,7 +480,7 @@ def test_cone_filter_is_bit_identical(
 # ---------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(("case_id", "ic"), [(1, 0), (1, 12), (3, 5)])
+@pytest.mark.parametrize(("case_id", "ic"), [(1, 0), (1, 19), (3, 5)])
 @pytest.mark.parametrize("cone", [False, True])
 def test_laws_fly_bit_identically(case_id: int, ic: int, cone: bool) -> None:
     """The reference law flies a real descent (filter phases included); the law under test is
@@ -484,5 +511,5 @@ def test_laws_fly_bit_identically(case_id: int, ic: int, cone: bool) -> None:
         active += bool(info.extra.get("filter_active"))
         lander.step(ref_force, ref_info.weights)
         obs = observation_of(lander.report())
-    if cone and (case_id, ic) == (1, 12):
-        assert active > 10  # the projection itself was exercised
+    if cone and (case_id, ic) == (1, 19):
+        assert active > 10  # the projection itself was exercised (IC 19 rides the cone)

@@ -143,16 +143,26 @@ def test_critic_states_cover_both_sides_of_the_knee(problem: GuidanceProblem) ->
                 assert y[axis] >= 1.05, (x, t_go, y)
 
 
+SCHEDULES = [(1.0, 0.0, 0.0), (2.5, 5.0, 15.0)]
+"""No gain schedule, and one whose ramp (t_go 5-15 s) holds three of CRITIC_STATES."""
+
+
+@pytest.mark.parametrize("schedule", SCHEDULES, ids=["k1", "k2.5"])
 @pytest.mark.parametrize(("x", "t_go", "mass", "regime"), CRITIC_STATES)
 def test_critic_jacobian_matches_finite_differences(
-    problem: GuidanceProblem, x: list[float], t_go: float, mass: float, regime: tuple[str, str]
+    problem: GuidanceProblem,
+    x: list[float],
+    t_go: float,
+    mass: float,
+    regime: tuple[str, str],
+    schedule: tuple[float, float, float],
 ) -> None:
     x0 = np.array(x)
     t_s = problem.tf_s - t_go
-    _, jac, _ = critic_regressor(_obs(x0, t_s, mass), problem, t_go, R_WEIGHTS, Y_C)
+    _, jac, _ = critic_regressor(_obs(x0, t_s, mass), problem, t_go, R_WEIGHTS, Y_C, schedule)
 
     def psi(z: np.ndarray) -> np.ndarray:
-        return critic_regressor(_obs(z, t_s, mass), problem, t_go, R_WEIGHTS, Y_C)[0]
+        return critic_regressor(_obs(z, t_s, mass), problem, t_go, R_WEIGHTS, Y_C, schedule)[0]
 
     steps = 1e-6 * np.maximum(1.0, np.abs(x0))
     fd = central_jacobian(psi, x0, steps)
@@ -160,17 +170,28 @@ def test_critic_jacobian_matches_finite_differences(
     assert_rows_close(fd, jac, rtol=1e-6)
 
 
+@pytest.mark.parametrize("schedule", SCHEDULES, ids=["k1", "k2.5"])
 @pytest.mark.parametrize(("x", "t_go", "mass", "regime"), CRITIC_STATES)
 def test_critic_time_derivative_matches_finite_differences(
-    problem: GuidanceProblem, x: list[float], t_go: float, mass: float, regime: tuple[str, str]
+    problem: GuidanceProblem,
+    x: list[float],
+    t_go: float,
+    mass: float,
+    regime: tuple[str, str],
+    schedule: tuple[float, float, float],
 ) -> None:
     """Moving t by +h moves t_go by -h; the stamp t_s moves with it."""
     x0 = np.array(x)
     t_s = problem.tf_s - t_go
-    _, _, dpsi_dt = critic_regressor(_obs(x0, t_s, mass), problem, t_go, R_WEIGHTS, Y_C)
+    obs = _obs(x0, t_s, mass)
+    _, _, dpsi_dt = critic_regressor(obs, problem, t_go, R_WEIGHTS, Y_C, schedule)
     h = 1e-6 * max(1.0, t_go)
-    ahead = critic_regressor(_obs(x0, t_s + h, mass), problem, t_go - h, R_WEIGHTS, Y_C)[0]
-    behind = critic_regressor(_obs(x0, t_s - h, mass), problem, t_go + h, R_WEIGHTS, Y_C)[0]
+    ahead = critic_regressor(_obs(x0, t_s + h, mass), problem, t_go - h, R_WEIGHTS, Y_C, schedule)[
+        0
+    ]
+    behind = critic_regressor(_obs(x0, t_s - h, mass), problem, t_go + h, R_WEIGHTS, Y_C, schedule)[
+        0
+    ]
     fd = (ahead - behind) / (2.0 * h)
     assert_rows_close(fd[:, None], dpsi_dt[:, None], rtol=1e-6)
 
@@ -237,3 +258,34 @@ def test_critic_regressor_mass_dependence(
     b = critic_regressor(_obs(x0, 0.0, 45000.0), problem, 30.0, R_WEIGHTS, Y_C)[0]
     assert not np.allclose(a[[0, 2]], b[[0, 2]])
     np.testing.assert_array_equal(a[[1, 3]], b[[1, 3]])  # the ZEM-ZEV rows carry no mass
+
+
+@pytest.mark.parametrize(
+    ("x", "t_go"),
+    [
+        ([-600.0, 1000.0, 20.0, -33.0], 30.0),
+        ([-100.0, 200.0, 10.0, -20.0], 10.0),
+        ([-10.0, 30.0, 3.0, -10.0], 3.0),
+    ],
+)
+def test_scheduled_critic_gives_the_scheduled_command(
+    problem: GuidanceProblem, x: list[float], t_go: float
+) -> None:
+    """With W = 1 and |y| < y_c the scheduled critic commands m (k a_zz + (k - 1) g): a gain k
+    on the correction of the zero-effort errors, gravity carried as it is."""
+    from service.guidance.critic import scheduled_gain
+    from service.guidance.saturation import control_from_gradient
+
+    schedule = (2.5, 5.0, 15.0)
+    x0 = np.array(x)
+    mass = 50000.0
+    obs = _obs(x0, problem.tf_s - t_go, mass)
+    _, jac, _ = critic_regressor(obs, problem, t_go, R_WEIGHTS, Y_C, schedule)
+    dv_dv = mass**2 * (jac[:, 2:].T @ np.ones(4))
+    force, _ = control_from_gradient(dv_dv, mass, problem, R_WEIGHTS)
+    k, _ = scheduled_gain(t_go, schedule)
+    assert k == {30.0: 2.5, 10.0: 1.75, 3.0: 1.0}[t_go]
+    gravity = np.array([0.0, -problem.gravity_m_s2])
+    y = k * _demand_ratio(obs, problem, t_go) + (k - 1.0) * mass * gravity / problem.thrust_max_n
+    assert np.all(np.abs(y) < Y_C)
+    np.testing.assert_allclose(force, y * problem.thrust_max_n, rtol=1e-10)

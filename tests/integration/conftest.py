@@ -1,4 +1,8 @@
-"""Fixtures that start the real guidance service as a subprocess and always stop it."""
+"""Fixtures that start the real guidance service as a subprocess and always stop it.
+
+The service reads the test's signing key from a file (``--key-file``), the in-process
+vehicles from $PDG_MAVLINK_KEY (tests/conftest.py): both ways of configuring it are flown.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+
+from protocol.signing import DEFAULT_KEY_ENV
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -35,13 +41,23 @@ class RunningService:
         return time.monotonic() - start
 
 
-def start_service(tmp_path: Path, *extra: str, transport: str = "zenoh") -> RunningService:
+def start_service(
+    tmp_path: Path, *extra: str, transport: str = "zenoh", signed: bool = True
+) -> RunningService:
+    """``pdg service`` with the test's key in a file; ``signed=False``: --insecure-no-signing."""
     if transport == "udp":
         port = free_port(socket.SOCK_DGRAM)
         link = ["--transport", "udp", "--udp-service", f"127.0.0.1:{port}"]
     else:
         port = free_port()
         link = ["--port", str(port)]
+    if signed:
+        key_file = tmp_path / "service.key"
+        key_file.write_text(os.environ[DEFAULT_KEY_ENV])
+        link += ["--key-file", str(key_file)]
+    else:
+        link.append("--insecure-no-signing")
+    env = {k: v for k, v in os.environ.items() if k != DEFAULT_KEY_ENV}
     log_path = tmp_path / "service.log"
     log = log_path.open("w")
     process = subprocess.Popen(
@@ -49,7 +65,7 @@ def start_service(tmp_path: Path, *extra: str, transport: str = "zenoh") -> Runn
         stdout=log,
         stderr=subprocess.STDOUT,
         text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        env={**env, "PYTHONUNBUFFERED": "1"},
     )
     deadline = time.monotonic() + 30
     while "guidance service up" not in log_path.read_text():  # its own readiness line

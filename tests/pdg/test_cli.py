@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import json
+import os
+import threading
 from pathlib import Path
 
 import pytest
 
+from pdg.links import LinkOptions
+from pdg.vehicle_cmd import VehicleRunConfig, fly_all
+from protocol.signing import DEFAULT_KEY_ENV
+from tests.integration.conftest import start_service
 from tests.pdg_command import pdg
 from tests.scenario_text import PAPER_VEHICLE_AND_MISSION
 
@@ -105,3 +111,39 @@ def test_keygen_writes_a_private_key_the_link_loads(tmp_path: Path) -> None:
     again = pdg("keygen", str(key_file))  # never overwrites
     assert again.returncode == 2
     assert "refusing to overwrite" in again.stderr
+
+
+def _environment_without_key() -> dict[str, str]:
+    return {k: v for k, v in os.environ.items() if k != DEFAULT_KEY_ENV}
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("command", ["service", "vehicle"])
+def test_links_refuse_to_start_without_a_signing_key(command: str, tmp_path: Path) -> None:
+    done = pdg(command, env=_environment_without_key())
+    assert done.returncode == 2
+    assert f"pdg {command}: error: signing_key: " in done.stderr
+    for hint in ("pdg keygen FILE", "--key-file", "PDG_MAVLINK_KEY", "--insecure-no-signing"):
+        assert hint in done.stderr
+    bad = tmp_path / "bad.key"
+    bad.write_text("not a key")
+    done = pdg(command, "--key-file", str(bad), env=_environment_without_key())
+    assert done.returncode == 2
+    assert f"{bad}: signing_key: not hex" in done.stderr
+
+
+@pytest.mark.timeout(90)
+def test_insecure_no_signing_flies_unsigned_and_says_so(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv(DEFAULT_KEY_ENV)
+    service = start_service(tmp_path, signed=False)
+    try:
+        link = LinkOptions(port=service.port, no_signing=True)
+        config = VehicleRunConfig(case_id=2, ics=(0,), out_dir=tmp_path, link=link)
+        (record,) = fly_all(config, threading.Event())
+    finally:
+        service.stop()
+    assert record.get("error") is None, record.get("error")
+    assert record["landed"] is True
+    assert "MAVLink 2 signing is OFF (--insecure-no-signing)" in service.log_path.read_text()

@@ -247,3 +247,15 @@ def test_assembler_pairs_by_stamp_and_bounds_memory() -> None:
     # Non-part messages pass straight through.
     hb = Heartbeat(is_guidance=False, active=True)
     assert assembler.feed(guidance.decode(vehicle.encode(hb)[0])) == hb
+
+
+def test_assembler_keeps_no_slot_for_a_source_whose_halves_paired() -> None:
+    """A fleet larger than ``max_sources`` sending whole states evicts nothing."""
+    assembler = Assembler(max_sources=4)
+    guidance = Codec(250, 191)
+    state = VehicleState(0.1, np.ones(2), np.zeros(2), 2.0, 1.0)
+    for system_id in range(1, 21):
+        position, mass = Codec(system_id, 1).encode(state)
+        assert assembler.feed(guidance.decode(position)) is None
+        assert isinstance(assembler.feed(guidance.decode(mass)), VehicleState)
+    assert assembler.evicted == 0

@@ -191,6 +191,22 @@ def test_outages_drop_everything_inside_and_nothing_outside() -> None:
     assert t.counters.send["lost_outage"] == 150
 
 
+def test_outages_on_their_own_clock_which_may_read_none() -> None:
+    """The vehicle places outages on its descent clock: nothing is lost before the descent
+    starts (the clock reads None), and the windows follow that clock, not the transport's."""
+    bus = MemoryBus()
+    service = bus.endpoint(MemoryBus.SERVICE)
+    faults = LinkFaults(outages=((1.0, 2.0),))
+    vehicle = FaultyTransport(bus.endpoint("v"), faults, None, np.random.default_rng(0))
+    descent: list[float | None] = [None]
+    vehicle.set_outage_clock(lambda: descent[0])
+    for i, t in enumerate([None, None, 0.5, 1.0, 1.5, 1.99, 2.0, 3.0]):
+        descent[0] = t
+        vehicle.send(frame(i))
+    assert [index(g) for g in drain(service)] == [0, 1, 2, 6, 7]
+    assert vehicle.counters.send["lost_outage"] == 3
+
+
 # --- delay, reordering, duplication -----------------------------------------------------------
 
 

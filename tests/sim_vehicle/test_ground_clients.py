@@ -2,7 +2,8 @@
 position and parameters, and a client made of our own codec checks each answer.
 
 The real clients run as subprocesses, each with a timeout, killed in ``finally``; the station
-is fed synthetic samples from a thread, the way the vehicle runtime feeds it.
+is fed synthetic samples from a thread, the way the vehicle runtime feeds it. The station signs
+(as ``pdg vehicle`` does by default); the real clients hold no key.
 """
 
 from __future__ import annotations
@@ -36,11 +37,15 @@ from pdg.vehicle_cmd import VehicleRunConfig, fly_all, ground_station
 from protocol.codec import Codec, CommandAck, Decoded, Other, PositionPart
 from protocol.dialect.generated import pdg as mav
 from protocol.messages import VehicleState
-from sim_vehicle.ground import GroundStation
+from protocol.signing import Signing
+from sim_vehicle.ground import GROUND_LINK_ID, GroundStation
 from sim_vehicle.scenario import load_scenario
 
 SYSTEM_ID = 7
 PARAMS = {"PDG_SYSID": 7.0, "PDG_HOLD_S": 0.5, "PDG_FZ_MAX_N": 500000.0}
+KEY = bytes(range(32))
+SIGNING = Signing(KEY, GROUND_LINK_ID)
+TOOL_SIGNING = Signing(KEY, 5)  # a keyed ground tool's
 STATE = VehicleState(0.0, np.array([123.0, 456.0]), np.array([1.5, -2.5]), 1900.0, 300.0)
 """north = 123 m, down = -456 m (456 m up), moving north 1.5 m/s and down 2.5 m/s."""
 
@@ -130,7 +135,9 @@ def test_mavsdk_reads_position_and_parameters() -> None:
         pytest.skip(why)
     port = free_udp_port()
     with (
-        GroundStation(SYSTEM_ID, remote=("127.0.0.1", port), params=PARAMS) as station,
+        GroundStation(
+            SYSTEM_ID, ("127.0.0.1", 0), ("127.0.0.1", port), SIGNING, params=PARAMS
+        ) as station,
         fed(station),
     ):
         done = subprocess.run(
@@ -154,6 +161,7 @@ def test_mavsdk_reads_position_and_parameters() -> None:
     assert answered["COMMAND_LONG:512:148"] >= 1  # REQUEST_MESSAGE AUTOPILOT_VERSION
     assert answered["COMMAND_LONG:512:242"] >= 1  # REQUEST_MESSAGE HOME_POSITION
     assert station.counters.sent["AUTOPILOT_VERSION"] >= 1
+    assert station.counters.unsigned["COMMAND_LONG"] >= 2  # read unsigned: MAVSDK has no key
     assert station.counters.rejected == {}
     assert station.counters.errors == {}
 
@@ -232,7 +240,7 @@ def test_mavproxy_reads_position_and_parameters(direction: str, tmp_path: Path) 
         pytest.skip(why)
     port = free_udp_port()
     remote = ("127.0.0.1", port) if direction == "gcs_listens" else None
-    with GroundStation(SYSTEM_ID, remote=remote, params=PARAMS) as station:
+    with GroundStation(SYSTEM_ID, ("127.0.0.1", 0), remote, SIGNING, params=PARAMS) as station:
         if direction == "gcs_listens":
             master, extra = f"udpin:127.0.0.1:{port}", ()
         else:
@@ -245,6 +253,8 @@ def test_mavproxy_reads_position_and_parameters(direction: str, tmp_path: Path) 
     counters = station.counters
     assert counters.answered["FILE_TRANSFER_PROTOCOL:4"] >= 1  # its MAVFTP param.pck: NAKed
     assert counters.answered["PARAM_REQUEST_LIST"] >= 1  # ... so it fell back
+    assert counters.unsigned["PARAM_REQUEST_LIST"] >= 1  # MAVProxy has no key
+    assert set(counters.rejected) <= {"mavlink1"}
     if direction == "gcs_connects_in_mavlink1":
         assert counters.rejected["mavlink1"] >= 1
     assert counters.errors == {}
@@ -254,11 +264,12 @@ def test_mavproxy_reads_position_and_parameters(direction: str, tmp_path: Path) 
 
 
 class Tool:
-    """A minimal ground tool: our codec (255/190, as MAVSDK/QGC use) and a UDP socket."""
+    """A minimal ground tool: our codec (255/190, as MAVSDK/QGC use) and a UDP socket;
+    by default it holds the station's key (signing as link 5), ``signing=None``: no key."""
 
-    def __init__(self, station: GroundStation) -> None:
+    def __init__(self, station: GroundStation, signing: Signing | None = TOOL_SIGNING) -> None:
         self.station = station
-        self.codec = Codec(255, 190)
+        self.codec = Codec(255, 190, signing)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(2.0)
@@ -329,7 +340,7 @@ def _other(decoded: Decoded, name: str) -> dict[str, Any]:
 
 @pytest.fixture
 def station() -> Iterator[GroundStation]:
-    with GroundStation(SYSTEM_ID, remote=None, params=PARAMS) as s:
+    with GroundStation(SYSTEM_ID, ("127.0.0.1", 0), None, SIGNING, params=PARAMS) as s:
         yield s
 
 
@@ -424,13 +435,84 @@ def test_mission_ping_timesync_and_ftp_are_answered(tool: Tool) -> None:
     assert (seq, session, opcode, size, req_opcode, nak[12]) == (6, 3, 129, 1, 4, 10)
 
 
+MISSION_DENIED = 14
+
+
+@pytest.mark.timeout(20)
+def test_a_tool_without_the_key_reads_but_changes_nothing(station: GroundStation) -> None:
+    """Unsigned requests are served, but only those that read: the writes are DENIED."""
+    tool = Tool(station, signing=None)
+    try:
+        tool.send("PARAM_REQUEST_READ", target_system=SYSTEM_ID, target_component=1,
+                  param_id=b"PDG_HOLD_S", param_index=-1)  # fmt: skip
+        (value,) = tool.recv(1)
+        assert value.signed  # what it hears is signed all the same
+        assert _other(value, "PARAM_VALUE")["param_value"] == 0.5
+        *_, ack = tool.command(512, 148.0)  # REQUEST_MESSAGE AUTOPILOT_VERSION
+        assert _ack(ack) == (512, ACCEPTED)
+        *_, ack = tool.command(511, 32.0, -1.0)  # would stop the position stream for everyone
+        assert _ack(ack) == (511, DENIED)
+        tool.send("MISSION_COUNT", target_system=SYSTEM_ID, target_component=1, count=0,
+                  mission_type=0)  # fmt: skip
+        assert _other(tool.recv(1)[0], "MISSION_ACK")["type"] == MISSION_DENIED
+        tool.send("MISSION_CLEAR_ALL", target_system=SYSTEM_ID, target_component=1,
+                  mission_type=0)  # fmt: skip
+        assert _other(tool.recv(1)[0], "MISSION_ACK")["type"] == MISSION_DENIED
+        station.on_sample(STATE, "guided")
+        assert station.counters.sent["LOCAL_POSITION_NED"] == 1  # still streamed
+    finally:
+        tool.close()
+    assert station.counters.unsigned == {
+        "PARAM_REQUEST_READ": 1, "COMMAND_LONG": 2, "MISSION_COUNT": 1, "MISSION_CLEAR_ALL": 1,
+    }  # fmt: skip
+    assert station.counters.rejected == {}
+
+
+@pytest.mark.timeout(20)
+def test_badly_signed_and_replayed_frames_are_dropped(station: GroundStation) -> None:
+    """A frame signed with another key, or one heard before, gets no answer, and its sender is
+    not learned as a peer."""
+    forger, keyed = Tool(station, Signing(bytes(reversed(KEY)), 5)), Tool(station)
+    try:
+        forger.send("PARAM_REQUEST_LIST", target_system=SYSTEM_ID, target_component=0)
+        frame = keyed.codec.encode_raw(
+            "PARAM_REQUEST_LIST", target_system=SYSTEM_ID, target_component=0
+        )
+        keyed.send_frame(frame)
+        assert len(keyed.recv(len(PARAMS))) == len(PARAMS)
+        keyed.send_frame(frame)  # recorded and sent again
+        assert station.peers == ("{}:{}".format(*keyed.address),)
+    finally:
+        forger.close()
+        keyed.close()
+    assert station.counters.rejected == {"bad_signature": 1, "replay": 1}
+    assert station.counters.answered == {"PARAM_REQUEST_LIST": 1}
+    assert station.counters.sent == {"PARAM_VALUE": len(PARAMS)}
+    assert station.counters.unsigned == {}
+
+
+@pytest.mark.timeout(20)
+def test_without_a_key_nothing_is_signed_and_everything_is_served() -> None:
+    with GroundStation(SYSTEM_ID, remote=None, params=PARAMS) as station:
+        tool = Tool(station, signing=None)
+        try:
+            *_, ack = tool.command(511, 32.0, 200_000.0)
+            assert _ack(ack) == (511, ACCEPTED)
+            assert not ack.signed
+        finally:
+            tool.close()
+        assert station.counters.unsigned == {}
+
+
 @pytest.mark.timeout(20)
 def test_streams_at_their_rates_to_remote_and_peers() -> None:
     now = [100.0]
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
         gcs.bind(("127.0.0.1", 0))
         gcs.settimeout(2.0)
-        with GroundStation(SYSTEM_ID, remote=gcs.getsockname(), clock=lambda: now[0]) as station:
+        with GroundStation(
+            SYSTEM_ID, ("127.0.0.1", 0), gcs.getsockname(), SIGNING, clock=lambda: now[0]
+        ) as station:
             for _ in range(3):  # samples faster than the wall clock: rate-limited
                 station.on_sample(STATE, "guided")
             sent = station.counters.sent
@@ -442,10 +524,11 @@ def test_streams_at_their_rates_to_remote_and_peers() -> None:
             now[0] += 0.9
             station.on_sample(STATE, "hold")
             assert (sent["LOCAL_POSITION_NED"], sent["HEARTBEAT"], sent["SYS_STATUS"]) == (3, 2, 2)
-            client = Codec(255, 190)
+            client = Codec(255, 190, Signing(KEY))  # a keyed GCS: verifies every frame
             frames = [client.decode(gcs.recvfrom(65535)[0]) for _ in range(sum(sent.values()))]
             positions = [d.message for d in frames if isinstance(d.message, PositionPart)]
             assert len(positions) == 3
+            assert all(d.signed for d in frames)
             assert positions[0].r_m.tolist() == [123.0, 456.0]  # north 123, down -456
             assert {d.system_id for d in frames} == {SYSTEM_ID}
 
@@ -491,7 +574,7 @@ def test_on_sample_never_raises(station: GroundStation) -> None:
 
 
 @pytest.mark.timeout(20)
-def test_vehicle_command_wires_a_station_per_ic() -> None:
+def test_vehicle_command_wires_a_station_per_ic(mavlink_key: str) -> None:
     args = build_parser().parse_args(["vehicle", "--gcs-udp", "127.0.0.1:14550"])
     assert args.gcs_udp == ("127.0.0.1", 14550)
     assert build_parser().parse_args(["vehicle"]).gcs_udp is None
@@ -504,10 +587,15 @@ def test_vehicle_command_wires_a_station_per_ic() -> None:
         assert station.remote == "127.0.0.1:14552"
         assert station.codec.system_id == 3
         assert station.local_address[0] == "127.0.0.1"
+        assert station.codec.signing == Signing(bytes.fromhex(mavlink_key), GROUND_LINK_ID)
+    insecure = replace(config, link=LinkOptions(no_signing=True))
+    with ground_station(insecure, scenario, 2, 3) as station:
+        assert station is not None
+        assert station.codec.signing is None
 
 
 @pytest.mark.timeout(120)
-def test_a_flown_vehicle_streams_its_trajectory_to_a_gcs(tmp_path: Path) -> None:
+def test_a_flown_vehicle_streams_its_trajectory_to_a_gcs(tmp_path: Path, mavlink_key: str) -> None:
     """End to end: guidance service (UDP) + ``fly_all`` with ``gcs_udp``; what a GCS hears lies
     on the flown trajectory, and the summary carries the station's counters."""
     from tests.integration.conftest import start_service
@@ -530,7 +618,7 @@ def test_a_flown_vehicle_streams_its_trajectory_to_a_gcs(tmp_path: Path) -> None
     finally:
         service.stop()
     assert record.get("error") is None, record.get("error")
-    client = Codec(255, 190)
+    client = Codec(255, 190, Signing(bytes.fromhex(mavlink_key)))  # verifies what it hears
     messages = [client.decode(frame).message for frame in frames]
     positions = [m for m in messages if isinstance(m, PositionPart)]
     assert positions, record["ground"]

@@ -117,3 +117,16 @@ def test_a_killed_run_reads_up_to_its_last_whole_record(tmp_path: Path, cut: str
     cut_log = log.with_name("killed.tlog")
     cut_log.write_bytes(data[:keep])
     assert mavlogdump(cut_log) == whole[:-1]
+
+
+@pytest.mark.timeout(10)
+def test_flush_writes_at_most_once_per_interval(tmp_path: Path) -> None:
+    path = tmp_path / "lander.tlog"
+    with TlogWriter(path, flush_interval_s=3600.0) as tlog:
+        tlog.write(b"a" * 10, WALL0_S)
+        tlog.flush()  # the first flush writes
+        assert path.stat().st_size == 18
+        tlog.write(b"b" * 10, WALL0_S)
+        tlog.flush()  # within the interval: still buffered
+        assert path.stat().st_size == 18
+    assert path.stat().st_size == 36  # closing writes the rest

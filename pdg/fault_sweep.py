@@ -1,0 +1,539 @@
+"""``pdg faults``: what flight-link faults do to a descent, swept over a grid.
+
+Three sections, each one realtime run of one ``pdg service`` process and a fleet of SITL
+landers over zenoh (the ``pdg demo`` embedding), every cell flying its own landers:
+
+- ``grid``: Bernoulli loss x one-way latency (uniform jitter of +-``jitter_fraction`` of it),
+  both directions;
+- ``outages``: a total link outage (both directions) of each duration, at the two worst
+  moments: the early saturated phase (from ``EARLY_OUTAGE_START_S``) and the final approach
+  (ending at tf). Outage windows are on the descent's sim clock;
+- ``restart``: the service is killed (SIGKILL) mid-descent and started again; the figure is
+  how many control samples pass from the first state the new process receives to the vehicle
+  flying its setpoints again.
+
+Writes ``sweep.json`` (every cell's summary and every vehicle's record), ``sweep.md`` (tables)
+and ``plots/grid.png`` (heat maps of landed rate, worst miss and mean fuel ratio).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from pdg.demo import DemoConfig, free_port, run_key_file, service_command
+from pdg.errors import ConfigError
+from pdg.links import LinkOptions
+from pdg.vehicle_cmd import VehicleRunConfig, fly_runs
+from protocol.faults import LinkFaults
+from service.guidance import DEFAULT_LAW
+from sim_vehicle.runtime import VehicleRuntime
+from sim_vehicle.scenario import Scenario, load_scenario
+
+EARLY_OUTAGE_START_S = 1.0
+"""Early outages start here: the guidance has begun and a hard descent is still at the box
+(case 1 IC 19 under ``critic-cone`` flies both axes saturated from 0 to 3.2 s)."""
+SECTIONS = ("grid", "outages", "restart")
+MAX_LANDERS = 249
+"""Landers in one section's run: MAVLink system ids 1..249 (250 is the service)."""
+HOLD_EVENT = "setpoints stale: holding the last setpoint"
+FALLBACK_EVENT = "setpoint loss: onboard fallback law engaged"
+RESTORED_EVENT = "guidance setpoints restored"
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One fault condition, flown by ``len(ics)`` landers."""
+
+    section: str
+    label: str
+    loss: float = 0.0
+    latency_ms: float = 0.0
+    jitter_ms: float = 0.0
+    outage: tuple[float, float] | None = None
+    moment: str | None = None
+
+    def link_faults(self) -> LinkFaults | None:
+        if self.section == "restart":
+            return None
+        return LinkFaults(
+            bernoulli_loss=self.loss,
+            delay_s=self.latency_ms * 1e-3,
+            jitter_s=self.jitter_ms * 1e-3,
+            outages=() if self.outage is None else (self.outage,),
+        )
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "section": self.section,
+            "label": self.label,
+            "loss": self.loss,
+            "latency_ms": self.latency_ms,
+            "jitter_ms": self.jitter_ms,
+            "outage_s": None if self.outage is None else list(self.outage),
+            "moment": self.moment,
+        }
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    case_id: int = 1
+    ics: tuple[int, ...] = (0, 5, 10, 15, 19)
+    seed: int = 0
+    law: str = DEFAULT_LAW
+    speed: float = 1.0
+    losses: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.5)
+    latencies_ms: tuple[float, ...] = (0.0, 50.0, 100.0, 200.0)
+    jitter_fraction: float = 0.5
+    outage_durations_s: tuple[float, ...] = (0.5, 1.0, 2.0, 5.0)
+    restart_at_s: float = 25.0
+    sections: tuple[str, ...] = SECTIONS
+    scenario_path: Path | None = None
+    out_dir: Path = Path("out/faults")
+    plots: bool = True
+    fuel_ratio: bool = True
+    vehicle: VehicleRunConfig = field(default_factory=VehicleRunConfig)
+
+
+def cells(config: SweepConfig, tf_s: float) -> dict[str, list[Cell]]:
+    """The cells of each section of ``config``."""
+    out: dict[str, list[Cell]] = {}
+    if "grid" in config.sections:
+        out["grid"] = [
+            Cell(
+                "grid",
+                f"loss{round(loss * 100):02d}-lat{round(lat):03d}",
+                loss=loss,
+                latency_ms=lat,
+                jitter_ms=lat * config.jitter_fraction,
+            )
+            for loss in config.losses
+            for lat in config.latencies_ms
+        ]
+    if "outages" in config.sections:
+        out["outages"] = [
+            Cell("outages", f"{moment}-{d:g}s".replace(".", "p"), outage=window, moment=moment)
+            for d in config.outage_durations_s
+            for moment, window in (
+                ("early", (EARLY_OUTAGE_START_S, EARLY_OUTAGE_START_S + d)),
+                ("final", (tf_s - d, tf_s)),
+            )
+        ]
+    if "restart" in config.sections:
+        out["restart"] = [Cell("restart", f"restart-{config.restart_at_s:g}s".replace(".", "p"))]
+    return out
+
+
+# -- the service processes -------------------------------------------------------------------
+class ServiceProcesses:
+    """The section's ``pdg service`` process; :meth:`restart` kills it and starts another on
+    the same port. Each process writes ``service-<n>.log`` and ``service-<n>.json`` (stats)."""
+
+    def __init__(self, demo: DemoConfig, port: int, out: Path, key_file: Path | None) -> None:
+        self._demo, self._port, self._out, self._key_file = demo, port, out, key_file
+        self._toml = out / "service.toml"
+        self._toml.write_text(f'[service]\ndefault_law = "{demo.law}"\n')
+        self.generations = 0
+        self._process: Any = None
+        self._log: Any = None
+
+    def start(self) -> None:
+        import subprocess
+
+        n = self.generations = self.generations + 1
+        self._log = (self._out / f"service-{n}.log").open("w")
+        stats = self._out / f"service-{n}.json"
+        self._process = subprocess.Popen(
+            [
+                *service_command(self._demo, self._port, self._toml),
+                *(["--key-file", str(self._key_file)] if self._key_file is not None else []),
+                "--stats",
+                str(stats),
+            ],
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+
+    def restart(self) -> None:
+        self._process.kill()
+        self._process.wait()
+        self._log.close()
+        self.start()
+
+    def stop(self) -> None:
+        import subprocess
+
+        self._process.send_signal(signal.SIGTERM)
+        try:
+            self._process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self._process.kill()
+            self._process.wait()
+        self._log.close()
+
+    def stats(self, generation: int) -> dict[str, Any]:
+        path = self._out / f"service-{generation}.json"
+        return json.loads(path.read_text()) if path.exists() else {}
+
+
+@contextlib.contextmanager
+def running_services(
+    demo: DemoConfig, port: int, out: Path, key_file: Path | None
+) -> Iterator[ServiceProcesses]:
+    services = ServiceProcesses(demo, port, out, key_file)
+    services.start()
+    try:
+        yield services
+    finally:
+        services.stop()
+
+
+def restart_when(
+    services: ServiceProcesses, at_s: float, stop: threading.Event
+) -> Callable[[list[VehicleRuntime]], None]:
+    """A fleet watcher that restarts the service once every lander has flown ``at_s``."""
+
+    def watch(runtimes: list[VehicleRuntime]) -> None:
+        while not stop.is_set():
+            times = [r.descent_time_s for r in runtimes if not r.finished]
+            if not times:
+                return
+            if all(t is not None and t >= at_s for t in times):
+                services.restart()
+                return
+            time.sleep(0.01)
+
+    return watch
+
+
+# -- one section -----------------------------------------------------------------------------
+def fly_section(
+    config: SweepConfig, section: str, section_cells: Sequence[Cell]
+) -> list[list[dict[str, Any]]]:
+    """Fly every cell of ``section`` in one realtime run; the vehicle summaries per cell."""
+    out = config.out_dir / section
+    out.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    demo = DemoConfig(case_id=config.case_id, law=config.law, out_dir=out)
+    key_file = run_key_file(out)
+    runs = []
+    for k, cell in enumerate(section_cells):
+        faults = cell.link_faults()
+        link = LinkOptions(
+            port=port, key_file=key_file, uplink_faults=faults, downlink_faults=faults
+        )
+        runs.append(
+            replace(
+                config.vehicle,
+                scenario_path=config.scenario_path,
+                case_id=config.case_id,
+                ics=config.ics,
+                seed=config.seed,
+                mode="realtime",
+                speed=config.speed,
+                name_prefix=cell.label,
+                system_ids=tuple(1 + k * len(config.ics) + j for j in range(len(config.ics))),
+                law_label=config.law,
+                out_dir=out / cell.label,
+                link=link,
+            )
+        )
+    stop = threading.Event()
+    with running_services(demo, port, out, key_file) as services:
+        watch = restart_when(services, config.restart_at_s, stop) if section == "restart" else None
+        try:
+            summaries = fly_runs(runs, stop, watch)
+        finally:
+            stop.set()
+    if section == "restart":
+        for summary in summaries[0]:
+            summary["restart"] = restart_record(summary, services.stats(2), config)
+    for cell, cell_summaries in zip(section_cells, summaries, strict=True):
+        if cell.outage is not None:
+            for summary in cell_summaries:
+                summary["failsafe_response"] = failsafe_response(summary, cell.outage[0])
+    return summaries
+
+
+def failsafe_response(summary: dict[str, Any], since_s: float) -> dict[str, float | None]:
+    """Sim times of the vehicle's first HOLD, FALLBACK and return to its guidance at or after
+    ``since_s`` (``None``: it did not happen)."""
+    found: dict[str, float | None] = {"hold_s": None, "fallback_s": None, "guided_again_s": None}
+    for e in summary.get("events", []):
+        if e["t_s"] < since_s - 1e-9:
+            continue
+        key = {
+            HOLD_EVENT: "hold_s",
+            FALLBACK_EVENT: "fallback_s",
+            RESTORED_EVENT: "guided_again_s",
+        }.get(e["event"])
+        if key is not None and found[key] is None and (key != "guided_again_s" or found["hold_s"]):
+            found[key] = e["t_s"]
+    return found
+
+
+def restart_record(
+    summary: dict[str, Any], stats: dict[str, Any], config: SweepConfig
+) -> dict[str, Any]:
+    """When the restarted service first heard the vehicle, first answered it, and how many
+    control samples later the vehicle flew its setpoints again."""
+    scenario = load_scenario(config.scenario_path)
+    dt = scenario.mission.dt_s
+    name = summary["vehicle"]
+    first_state = stats.get("first_state_s", {}).get(name)
+    first_setpoint = stats.get("first_setpoint_s", {}).get(name)
+    restored = None
+    if first_state is not None:
+        restored = next(
+            (
+                e["t_s"]
+                for e in summary["events"]
+                if e["event"] == RESTORED_EVENT and e["t_s"] >= first_state - 1e-9
+            ),
+            None,
+        )
+    samples = None if restored is None else round((restored - first_state) / dt)
+    return {
+        "first_state_s": first_state,
+        "first_setpoint_s": first_setpoint,
+        "guided_again_s": restored,
+        "samples_to_guided": samples,
+    }
+
+
+# -- figures of a cell -------------------------------------------------------------------------
+def add_fuel_ratios(records: list[dict[str, Any]], scenario: Scenario, case_id: int) -> None:
+    """``fuel_ratio`` = fuel / fuel-optimal fuel of the same IC (``pdg reference``)."""
+    from pdg.reference import solve_reference
+
+    fuels: dict[int, float] = {}
+    for r in records:
+        ic = r["ic"]
+        if ic not in fuels:
+            result = solve_reference(scenario, scenario.case(case_id).initial_states[ic])
+            fuels[ic] = result.fuel_kg if result.solved else math.nan
+        if "fuel_kg" in r:
+            r["fuel_ratio"] = r["fuel_kg"] / fuels[ic]
+
+
+def cell_summary(cell: Cell, records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Landed rate, worst miss, speed and cone margin, fuel ratio and failsafe use of a cell."""
+    flown = [r for r in records if "landed" in r]
+    modes: dict[str, int] = {}
+    for r in records:
+        for mode, count in r.get("failsafe_samples", {}).items():
+            modes[mode] = modes.get(mode, 0) + count
+    samples = sum(modes.values()) or 1
+    ratios = [r["fuel_ratio"] for r in flown if math.isfinite(r.get("fuel_ratio", math.nan))]
+    restarts = [r["restart"]["samples_to_guided"] for r in records if "restart" in r]
+
+    def worst(key: str, pick: Callable[[list[float]], float]) -> float | None:
+        values = [float(r[key]) for r in flown]
+        return pick(values) if values else None
+
+    summary = {
+        **cell.describe(),
+        "n": len(records),
+        "landed": sum(bool(r["landed"]) for r in flown),
+        "crashed": sum(bool(r["crashed"]) for r in flown),
+        "errors": sum(bool(r.get("error")) for r in records),
+        "landed_rate": sum(bool(r["landed"]) for r in flown) / max(len(records), 1),
+        "max_miss_m": worst("miss_m", max),
+        "max_touchdown_speed_m_s": worst("touchdown_speed_m_s", max),
+        "min_cone_margin_m": worst("min_glide_slope_margin_m", min),
+        "fuel_ratio_mean": sum(ratios) / len(ratios) if ratios else None,
+        "fuel_ratio_max": max(ratios) if ratios else None,
+        "samples": {mode: count / samples for mode, count in sorted(modes.items())},
+        "failsafe_events": sorted(
+            {e["event"] for r in records for e in r.get("events", []) if "setpoint" in e["event"]}
+        ),
+    }
+    responses = [
+        {"ic": r["ic"], **r["failsafe_response"]} for r in records if "failsafe_response" in r
+    ]
+    if responses:
+        summary["responses"] = responses
+    if restarts:
+        summary["samples_to_guided_max"] = (
+            None if None in restarts else max(x for x in restarts if x is not None)
+        )
+    return summary
+
+
+# -- the report --------------------------------------------------------------------------------
+def _fmt(value: object, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def markdown(config: SweepConfig, results: dict[str, list[dict[str, Any]]]) -> str:
+    lines = [
+        "# Link-fault sweep",
+        "",
+        f"Generated by `pdg faults`: case {config.case_id}, ICs {list(config.ics)}, law "
+        f"`{config.law}`, seed {config.seed}, realtime at speed {config.speed:g}, one service "
+        "process, zenoh peer mode on loopback. Faults in both directions. *landed* is the full "
+        "definition (cone margin >= -0.5 m at every sample, thrust box, miss <= 1 m, "
+        "|v_f| <= 1 m/s). Samples: share of control samples flown GUIDED / HOLD / FALLBACK.",
+        "",
+        "| section | cell | landed | crashed | max miss [m] | max speed [m/s] "
+        "| min cone margin [m] | fuel ratio mean | max | guided | hold | fallback |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for section, rows in results.items():
+        for s in rows:
+            share = s["samples"]
+            lines.append(
+                f"| {section} | {s['label']} | {s['landed']}/{s['n']} | {s['crashed']} "
+                f"| {_fmt(s['max_miss_m'], '.3f')} | {_fmt(s['max_touchdown_speed_m_s'], '.3f')} "
+                f"| {_fmt(s['min_cone_margin_m'], '.2f')} | {_fmt(s['fuel_ratio_mean'], '.3f')} "
+                f"| {_fmt(s['fuel_ratio_max'], '.3f')} | {share.get('guided', 0):.0%} "
+                f"| {share.get('hold', 0):.0%} | {share.get('fallback', 0):.0%} |"
+            )
+    for s in results.get("outages", []):
+        lines.append("")
+        lines.append(
+            f"Outage {s['label']} ({s['outage_s'][0]:g}-{s['outage_s'][1]:g} s), the failsafe: "
+            + _response_text(s["responses"])
+            + "."
+        )
+    for s in results.get("restart", []):
+        lines += [
+            "",
+            f"Restart at {config.restart_at_s:g} s: the new service process guided every "
+            f"lander again within {_fmt(s.get('samples_to_guided_max'), 'd')} control samples "
+            "of the first state it received.",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def _response_text(responses: list[dict[str, Any]]) -> str:
+    """What the failsafe did, per IC, with ICs that did the same thing merged."""
+    by_text: dict[str, list[int]] = {}
+    for r in responses:
+        steps = [
+            f"{what} at {r[key]:.1f} s"
+            for key, what in (
+                ("hold_s", "held"),
+                ("fallback_s", "fallback"),
+                ("guided_again_s", "guided again"),
+            )
+            if r[key] is not None
+        ]
+        by_text.setdefault(", ".join(steps) or "nothing", []).append(r["ic"])
+    return "; ".join(f"IC {', '.join(map(str, ics))}: {text}" for text, ics in by_text.items())
+
+
+def write_heat_maps(config: SweepConfig, grid: list[dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    losses, lats = list(config.losses), list(config.latencies_ms)
+    panels = (
+        ("landed_rate", "landed rate", ".0%", (0.0, 1.0)),
+        ("max_miss_m", "worst miss [m]", ".2f", None),
+        ("fuel_ratio_mean", "mean fuel ratio", ".3f", None),
+        ("fallback_share", "samples flown by the onboard fallback", ".0%", (0.0, 1.0)),
+    )
+    fig, axes = plt.subplots(2, 2, figsize=(10.5, 7.5), squeeze=False)
+    for ax, (key, title, spec, limits) in zip(axes.flat, panels, strict=True):
+        values = np.full((len(losses), len(lats)), np.nan)
+        for s in grid:
+            value = s["samples"].get("fallback", 0.0) if key == "fallback_share" else s[key]
+            if value is not None:
+                values[losses.index(s["loss"]), lats.index(s["latency_ms"])] = value
+        vmin, vmax = limits if limits is not None else (None, None)
+        image = ax.imshow(
+            values, origin="lower", aspect="auto", cmap="viridis", vmin=vmin, vmax=vmax
+        )
+        for i in range(len(losses)):
+            for j in range(len(lats)):
+                if np.isfinite(values[i, j]):
+                    text = format(values[i, j], spec)
+                    shade = "k" if image.norm(values[i, j]) > 0.6 else "w"
+                    ax.text(j, i, text, ha="center", va="center", color=shade, fontsize=8)
+        ax.set_xticks(range(len(lats)), [f"{x:g}" for x in lats])
+        ax.set_yticks(range(len(losses)), [f"{x:.0%}" for x in losses])
+        ax.set_xlabel(f"one-way latency [ms], +-{config.jitter_fraction:.0%} jitter")
+        ax.set_ylabel("loss, each direction")
+        ax.set_title(title)
+        fig.colorbar(image, ax=ax)
+    fig.suptitle(f"pdg faults: case {config.case_id}, {len(config.ics)} landers per cell")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run(config: SweepConfig, json_path: Path | None = None) -> int:
+    """Fly every section; exit 0 when every run completed (a lander lost to a fault is a
+    result of the sweep, not a failure of the command)."""
+    scenario = load_scenario(config.scenario_path)
+    config.out_dir.mkdir(parents=True, exist_ok=True)
+    results: dict[str, list[dict[str, Any]]] = {}
+    records: list[dict[str, Any]] = []
+    sweep = cells(config, scenario.mission.tf_s)
+    for section, section_cells in sweep.items():
+        if len(section_cells) * len(config.ics) > MAX_LANDERS:
+            raise ConfigError(
+                "ics",
+                f"{section}: {len(section_cells)} cells x {len(config.ics)} landers exceeds the "
+                f"{MAX_LANDERS} MAVLink system ids one run has; use fewer ICs or cells",
+            )
+    for section, section_cells in sweep.items():
+        print(
+            f"{section}: {len(section_cells)} cells x {len(config.ics)} landers ...",
+            file=sys.stderr,
+        )
+        per_cell = fly_section(config, section, section_cells)
+        results[section] = []
+        for cell, cell_records in zip(section_cells, per_cell, strict=True):
+            if config.fuel_ratio:
+                add_fuel_ratios(cell_records, scenario, config.case_id)
+            results[section].append(cell_summary(cell, cell_records))
+            records.extend({"cell": cell.label, **r} for r in cell_records)
+    report = {"config": _config_record(config), "cells": results, "records": records}
+    text = json.dumps(report, indent=1) + "\n"
+    (config.out_dir / "sweep.json").write_text(text)
+    if json_path is not None:
+        json_path.write_text(text)
+    table = markdown(config, results)
+    (config.out_dir / "sweep.md").write_text(table)
+    print(table)
+    if config.plots and "grid" in results:
+        write_heat_maps(config, results["grid"], config.out_dir / "plots" / "grid.png")
+    errors = [r for r in records if r.get("error")]
+    for r in errors:
+        print(f"{r['cell']} {r['vehicle']}: {r['error']}", file=sys.stderr)
+    print(f"outputs in {config.out_dir}", file=sys.stderr)
+    return 1 if errors else 0
+
+
+def _config_record(config: SweepConfig) -> dict[str, Any]:
+    return {
+        "case": config.case_id,
+        "ics": list(config.ics),
+        "seed": config.seed,
+        "law": config.law,
+        "speed": config.speed,
+        "losses": list(config.losses),
+        "latencies_ms": list(config.latencies_ms),
+        "jitter_fraction": config.jitter_fraction,
+        "outage_durations_s": list(config.outage_durations_s),
+        "early_outage_start_s": EARLY_OUTAGE_START_S,
+        "restart_at_s": config.restart_at_s,
+        "sections": list(config.sections),
+    }

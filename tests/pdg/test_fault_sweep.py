@@ -1,0 +1,133 @@
+"""``pdg faults``: its cells, its failsafe bookkeeping, and a small sweep through the protocol."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from pdg.fault_sweep import (
+    EARLY_OUTAGE_START_S,
+    FALLBACK_EVENT,
+    HOLD_EVENT,
+    RESTORED_EVENT,
+    SweepConfig,
+    cells,
+    failsafe_response,
+    restart_record,
+)
+from protocol.keys import check_vehicle_name
+from tests.pdg_command import pdg, pdg_in_group
+
+
+@pytest.mark.timeout(10)
+def test_the_default_sweep_covers_the_issue_grid_and_both_worst_moments() -> None:
+    sweep = cells(SweepConfig(), tf_s=50.0)
+    grid = {(c.loss, c.latency_ms, c.jitter_ms) for c in sweep["grid"]}
+    assert len(sweep["grid"]) == 20
+    assert (0.3, 100.0, 50.0) in grid
+    assert (0.5, 200.0, 100.0) in grid
+    windows = {(c.moment, c.outage) for c in sweep["outages"]}
+    for d in (0.5, 1.0, 2.0, 5.0):
+        assert ("early", (EARLY_OUTAGE_START_S, EARLY_OUTAGE_START_S + d)) in windows
+        assert ("final", (50.0 - d, 50.0)) in windows
+    assert len(sweep["restart"]) == 1
+    assert sweep["restart"][0].link_faults() is None
+    for section in sweep.values():
+        for cell in section:
+            check_vehicle_name(cell.label)  # raises on a name zenoh keys cannot carry
+    faults = sweep["outages"][0].link_faults()
+    assert faults is not None
+    assert faults.outages == ((EARLY_OUTAGE_START_S, EARLY_OUTAGE_START_S + 0.5),)
+    assert faults.bernoulli_loss == 0.0
+
+
+def _events(*pairs: tuple[float, str]) -> dict[str, object]:
+    return {"vehicle": "v", "ic": 3, "events": [{"t_s": t, "event": e} for t, e in pairs]}
+
+
+@pytest.mark.timeout(10)
+def test_failsafe_response_reads_the_first_transitions_after_the_outage_starts() -> None:
+    summary = _events(
+        (0.0, "guidance setpoints engaged"),
+        (0.4, HOLD_EVENT),  # before the outage: not its response
+        (0.5, RESTORED_EVENT),
+        (1.1, HOLD_EVENT),
+        (1.5, FALLBACK_EVENT),
+        (6.0, RESTORED_EVENT),
+        (7.0, HOLD_EVENT),
+    )
+    assert failsafe_response(summary, 1.0) == {
+        "hold_s": 1.1,
+        "fallback_s": 1.5,
+        "guided_again_s": 6.0,
+    }
+    never = failsafe_response(_events((45.1, HOLD_EVENT), (45.4, FALLBACK_EVENT)), 45.0)
+    assert never["guided_again_s"] is None
+
+
+@pytest.mark.timeout(10)
+def test_restart_record_counts_samples_from_the_new_service_hearing_the_vehicle() -> None:
+    summary = _events((25.0, HOLD_EVENT), (25.4, FALLBACK_EVENT), (28.4, RESTORED_EVENT))
+    stats = {"first_state_s": {"v": 28.2}, "first_setpoint_s": {"v": 28.3}}
+    record = restart_record(summary, stats, SweepConfig())
+    assert record["samples_to_guided"] == 2
+    assert record["first_setpoint_s"] == 28.3
+    assert restart_record(summary, {}, SweepConfig())["samples_to_guided"] is None
+
+
+@pytest.mark.timeout(60)
+def test_an_unknown_section_is_refused() -> None:
+    done = pdg("faults", "--sections", "grid,weather")
+    assert done.returncode == 2
+    assert "weather" in done.stderr
+
+
+@pytest.mark.timeout(240)
+def test_bench_flies_a_small_sweep_through_outages_and_a_service_restart(tmp_path: Path) -> None:
+    """``pdg bench --quick`` flies ``pdg faults`` with IC 19 of case 1 at speed 4: one grid
+    cell, 5 s outages at both worst moments, and a killed and restarted service."""
+    json_path = tmp_path / "bench.json"
+    done = pdg_in_group(
+        "bench",
+        "--only",
+        "faults",
+        "--quick",
+        "--json",
+        str(json_path),
+        "--markdown",
+        str(tmp_path / "bench.md"),
+        timeout=220,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    out = tmp_path / "faults"
+    report = json.loads((out / "sweep.json").read_text())
+    grid, outages, restart = (report["cells"][s] for s in ("grid", "outages", "restart"))
+    assert len(grid) == 1
+    assert grid[0]["n"] == 1
+    assert grid[0]["crashed"] == 0
+    assert (out / "plots" / "grid.png").stat().st_size > 0
+    assert "| outages | final-5s |" in (out / "sweep.md").read_text()
+    # a 5 s outage at either worst moment: safe, inside the cone tolerance, failsafe reported
+    assert {c["moment"] for c in outages} == {"early", "final"}
+    for cell in outages:
+        assert cell["crashed"] == 0
+        assert cell["errors"] == 0
+        assert cell["min_cone_margin_m"] >= -0.5
+        start, end = cell["outage_s"]
+        (response,) = cell["responses"]
+        assert start <= response["hold_s"] <= response["fallback_s"] < end
+        if cell["moment"] == "early":
+            assert end <= response["guided_again_s"] <= end + 1.0
+    faults = [r["link_faults"] for r in report["records"] if r["cell"].startswith("early")]
+    assert faults[0]["downlink"]["lost_outage"] > 0
+    # the restarted service guides again within 2 samples of hearing the vehicle
+    (cell,) = restart
+    assert cell["crashed"] == 0
+    assert cell["errors"] == 0
+    assert cell["samples_to_guided_max"] is not None
+    assert cell["samples_to_guided_max"] <= 2
+    summary = json.loads(json_path.read_text())["sections"]["faults"]["summary"]
+    assert summary["restart"]["samples_to_guided_max"] == cell["samples_to_guided_max"]
+    assert summary["outages"]["landers"] == 2
