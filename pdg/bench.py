@@ -13,8 +13,10 @@ Sections (``--only`` picks some; each is a function returning a :class:`Section`
   the whole of case 1 against one service), timed from the vehicles' tlogs.
 * ``campaign``: wall seconds of the Monte Carlo campaign (1000 draws, fuel-optimal reference
   included) on every CPU.
-* ``capacity`` and ``faults``: integration points for the fleet-capacity measurement and the
-  link-fault sweep (``--fault-sweep FILE`` summarises a sweep's JSON).
+* ``capacity``: the fleet capacity N of ``pdg capacity`` (the most vehicles one service answers
+  at 10 Hz with p99 latency under 20 ms and no failsafe trigger), every N tried.
+* ``faults``: the link-fault sweep of ``pdg faults``, flown into ``faults/`` beside the report,
+  or read from ``--fault-sweep FILE``.
 
 Every link is signed with a key generated for the run. Ratios measured in one run are what
 to compare across machines.
@@ -541,13 +543,40 @@ def campaign_section(ctx: Context) -> Section:
     return Section(data, lines)
 
 
-# --- integration points ---------------------------------------------------------------------
+# --- fleet capacity and faults ---------------------------------------------------------------
 
 
 def capacity_section(ctx: Context) -> Section:
-    # Integration point: the fleet-capacity search (pdg/capacity.py, ``measure_capacity``,
-    # in progress) goes here; report its largest N and the figures at that N.
-    return Section({"status": "not run", "reason": "pdg.capacity not integrated yet"}, ["Not run."])
+    """The fleet capacity (``pdg capacity``): the most replayed vehicles one service answers at
+    10 Hz with p99 state-to-setpoint latency under 20 ms and no failsafe trigger (quick: N = 5
+    and 10 for 2 s each, figures meaningless)."""
+    from pdg.capacity import CapacityConfig, measure_capacity
+
+    config = CapacityConfig()
+    if ctx.config.quick:
+        config = CapacityConfig(start_n=5, max_n=10, window_s=2.0, warmup_s=1.0, tolerance=0.5)
+    result = measure_capacity(config, sys.stderr)
+    best = result["at_capacity"]
+    rows = [
+        [
+            str(r["n"]),
+            _fmt(r["p50_ms"], ".2f"),
+            _fmt(r["p99_ms"], ".2f"),
+            str(r["failsafe_triggers"]),
+            _fmt(r["service_cpu"], ".2f"),
+            _fmt(r["generator_cpu"], ".2f"),
+            "yes" if r["ok"] else "no",
+        ]
+        for r in result["tried"]
+    ]
+    lines = [
+        f"Capacity N = **{result['capacity']}** (p99 < {config.p99_limit_ms:g} ms, no failsafe "
+        "trigger; the load generator shares the machine, its CPU is shown).",
+        "",
+        *_table(["N", "p50 ms", "p99 ms", "failsafe", "service CPU", "generator CPU", "ok"], rows),
+    ]
+    data = {"capacity": result["capacity"], "at_capacity": best, "tried": result["tried"]}
+    return Section(data, lines)
 
 
 def _fmt(value: float | None, spec: str) -> str:

@@ -253,8 +253,8 @@ class Critic:
     projected onto the trust region [0.98, 1.1] (docs/critic.md says why it is narrow);
     y_c = 0.999; the paper's barrier (10) with sigma1 = sigma2 = 1;
     w in Xi is gravity plus the disturbance estimated from velocity samples and own commands;
-    the demand's gain schedule (k0, T_lo, T_hi) = (4, 5 s, 15 s): the zero-effort errors are
-    corrected four times harder until 15 s to go, the energy-optimal demand from 5 s to go
+    the demand's gain schedule (k0, T_lo, T_hi) = (4, 10 s, 25 s): the zero-effort errors are
+    corrected four times harder until 25 s to go, the energy-optimal demand from 10 s to go
     (``scheduled_gain``; (1, 0, 0) is the unscheduled critic).
 
     The per-sample arithmetic is on plain floats (two axes, four weights); numpy does the
@@ -275,7 +275,7 @@ class Critic:
     w_source: Literal["estimated", "gravity"] = "estimated"
     barrier_floor_m: float = 1e-3
     t_go_floor_s: float = 0.05
-    gain_schedule: tuple[float, float, float] = (4.0, 5.0, 15.0)
+    gain_schedule: tuple[float, float, float] = (4.0, 10.0, 25.0)
 
     def __post_init__(self) -> None:
         k0, t_lo, t_hi = self.gain_schedule

@@ -57,7 +57,9 @@ def test_quick_bench_writes_every_section(tmp_path: Path) -> None:
     assert set(sections["guidance"]["us_per_step"]) >= {"zemzev", "convex"}
     assert set(sections["roundtrip"]["ratio_to_echo"]) == {"zenoh", "udp"}
     assert sections["lockstep"]["fleet"]["landed"] == sections["lockstep"]["fleet"]["vehicles"]
-    assert sections["capacity"]["status"] == "not run"
+    capacity = sections["capacity"]
+    assert [r["n"] for r in capacity["tried"]][:1] == [5]
+    assert capacity["capacity"] in {0, *(r["n"] for r in capacity["tried"] if r["ok"])}
     assert sections["faults"]["summary"] == {
         "grid": {
             "cells": 2,
