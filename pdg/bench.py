@@ -50,6 +50,7 @@ from pdg.closed_loop import fly, guidance_problem, ic_rng
 from pdg.demo import free_port
 from pdg.errors import ConfigError, PdgError
 from pdg.links import LinkOptions, vehicle_codec, vehicle_transport
+from pdg.service_process import ServiceProcess
 from protocol.announcement import announcement_of
 from protocol.codec import time_ms
 from protocol.errors import TransportTimeout
@@ -69,7 +70,7 @@ from protocol.zenoh_transport import (
     ZenohVehicleTransport,
     open_session,
 )
-from service.guidance import DEFAULT_LAW, LAWS, make_law
+from service.guidance import LAWS, make_law
 from service.guidance.problem import GuidanceProblem, Observation
 from sim_vehicle.scenario import load_scenario
 
@@ -144,7 +145,8 @@ def _spread_us(samples_s: list[float]) -> dict[str, float]:
 
 @contextlib.contextmanager
 def _subprocess(command: list[str], log_path: Path) -> Iterator[subprocess.Popen[bytes]]:
-    """Run ``command`` (output to ``log_path``) for the block; SIGTERM, then kill, after it."""
+    """Run ``command`` (the echo process; output to ``log_path``) for the block; SIGTERM,
+    then kill, after it."""
     with log_path.open("wb") as log:
         process = subprocess.Popen(
             command,
@@ -161,18 +163,6 @@ def _subprocess(command: list[str], log_path: Path) -> Iterator[subprocess.Popen
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
-
-
-def _service(ctx: Context, link: LinkOptions, law: str, tag: str) -> list[str]:
-    """The ``pdg service`` command line serving ``law`` on ``link``, signed with the run's key."""
-    toml = ctx.work_dir / f"{tag}.toml"
-    toml.write_text(f'[service]\ndefault_law = "{law}"\n')
-    cmd = [sys.executable, "-m", "pdg.cli", "service", "--config", str(toml)]
-    cmd += ["--key-file", str(ctx.key_file)]
-    if link.transport == "udp":
-        host, port = link.udp_service
-        return [*cmd, "--transport", "udp", "--udp-service", f"{host}:{port}"]
-    return [*cmd, "--port", str(link.port)]
 
 
 def _observations() -> tuple[list[Observation], GuidanceProblem]:
@@ -372,8 +362,16 @@ def roundtrip_section(ctx: Context) -> Section:
         for transport in ("zenoh", "udp"):
             port = free_port()
             link = replace(signed, transport=transport, port=port, udp_service=("127.0.0.1", port))
-            command = _service(ctx, link, ROUND_TRIP_LAW, f"roundtrip-{transport}")
-            stack.enter_context(_subprocess(command, ctx.work_dir / f"service-{transport}.log"))
+            stack.enter_context(
+                ServiceProcess(
+                    ctx.work_dir,
+                    port,
+                    law=ROUND_TRIP_LAW,
+                    key_file=ctx.key_file,
+                    transport=transport,
+                    name=f"service-{transport}",
+                )
+            )
             trips[transport] = _mavlink_trips(link)
         for trip in trips.values():  # closed (their endpoints first) before the processes
             stack.enter_context(contextlib.closing(trip))
@@ -480,9 +478,7 @@ def lockstep_section(ctx: Context) -> Section:
     link = LinkOptions(port=port, key_file=ctx.key_file)
     n = len(load_scenario().case(LOCKSTEP_CASE).initial_states)
     fleet = tuple(range(ctx.pick(n, 2)))
-    with _subprocess(
-        _service(ctx, link, DEFAULT_LAW, "lockstep"), ctx.work_dir / "service-lockstep.log"
-    ):
+    with ServiceProcess(ctx.work_dir, port, key_file=ctx.key_file, name="service-lockstep"):
         runs = {
             "one": _fly_lockstep(ctx, link, (n // 2,), "lockstep-one"),
             "fleet": _fly_lockstep(ctx, link, fleet, "lockstep-fleet"),

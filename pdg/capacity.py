@@ -23,8 +23,6 @@ import functools
 import json
 import math
 import os
-import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -41,6 +39,7 @@ from pdg.closed_loop import fly, ic_rng
 from pdg.demo import free_port
 from pdg.errors import ConfigError
 from pdg.links import SERVICE_SYSTEM_ID
+from pdg.service_process import ServiceProcess
 from protocol import keys
 from protocol.announcement import announcement_of
 from protocol.codec import Codec, split_frames
@@ -139,54 +138,6 @@ def _process_cpu_s(pid: int) -> float:
     """User + system CPU seconds of a live process (Linux /proc)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-class ServiceProcess:
-    """A ``pdg service`` subprocess on a loopback port, signing with ``key_file`` (``None``:
-    unsigned). Its log, TOML and ``--stats`` JSON go into ``workdir``."""
-
-    def __init__(self, workdir: Path, key_file: Path | None, law: str = DEFAULT_LAW) -> None:
-        self.port = free_port()
-        self.stats_path = workdir / "service.json"
-        self.log_path = workdir / "service.log"
-        toml = workdir / "service.toml"
-        toml.write_text(f'[service]\ndefault_law = "{law}"\n')
-        cmd = [sys.executable, "-m", "pdg.cli", "service", "--port", str(self.port)]
-        cmd += ["--config", str(toml), "--stats", str(self.stats_path)]
-        cmd += ["--insecure-no-signing"] if key_file is None else ["--key-file", str(key_file)]
-        with self.log_path.open("w") as log:
-            self.process = subprocess.Popen(
-                cmd,
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            )
-
-    def wait_up(self, timeout_s: float = 30.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while "guidance service up" not in self.log_path.read_text():
-            if self.process.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError("service did not start:\n" + self.log_path.read_text())
-            time.sleep(0.05)
-
-    def cpu_s(self) -> float:
-        return _process_cpu_s(self.process.pid)
-
-    def stop(self, timeout_s: float = 10.0) -> tuple[int, float]:
-        """SIGTERM; (exit status, seconds to exit). Killed if it outlives ``timeout_s``."""
-        if self.process.poll() is not None:
-            return self.process.returncode, 0.0
-        start = time.monotonic()
-        self.process.send_signal(signal.SIGTERM)
-        try:
-            rc = self.process.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            rc = self.process.wait()
-        return rc, time.monotonic() - start
-
-    def stats(self) -> dict[str, Any]:
-        return json.loads(self.stats_path.read_text()) if self.stats_path.exists() else {}
 
 
 # --- the load generator ---------------------------------------------------------------------------
@@ -380,7 +331,9 @@ def loaded_service(
     if sign:
         key_file = workdir / "mavlink.key"
         key_file.write_text(generate_key() + "\n")
-    service = ServiceProcess(workdir, key_file, law)
+    service = ServiceProcess(
+        workdir, free_port(), law=law, key_file=key_file, signed=key_file is not None
+    )
     try:
         service.wait_up()
         session = open_session(ZenohConfig.embedded_vehicle(service.port))
@@ -410,7 +363,7 @@ def measure_n(n: int, config: CapacityConfig) -> dict[str, Any]:
         def on_window(start: bool) -> None:
             marks["start" if start else "end"] = (
                 time.monotonic(),
-                service.cpu_s(),
+                _process_cpu_s(service.process.pid),
                 time.process_time(),
             )
 

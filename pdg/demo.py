@@ -11,10 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
-import signal
 import socket
-import subprocess
 import sys
 import threading
 from collections import Counter
@@ -27,6 +24,7 @@ import numpy as np
 from pdg.keygen import write_key
 from pdg.links import LinkOptions
 from pdg.records import format_case_table
+from pdg.service_process import ServiceProcess
 from pdg.vehicle_cmd import VehicleRunConfig, fly_all, vehicle_name
 from protocol.faults import LinkFaults
 from protocol.signing import configured_key
@@ -59,13 +57,6 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def service_command(config: DemoConfig, port: int, service_toml: Path) -> list[str]:
-    cmd = [sys.executable, "-m", "pdg.cli", "service", "--config", str(service_toml)]
-    if config.transport == "udp":
-        return [*cmd, "--transport", "udp", "--udp-service", f"127.0.0.1:{port}"]
-    return [*cmd, "--port", str(port)]
-
-
 def run_key_file(out: Path) -> Path | None:
     """No $PDG_MAVLINK_KEY: a fresh signing key for this run, written to ``out/mavlink.key``
     (mode 0600); with it set, ``None`` (every process reads the environment)."""
@@ -90,8 +81,6 @@ def run(config: DemoConfig) -> int:
     out = config.out_dir
     out.mkdir(parents=True, exist_ok=True)
     port = free_port()
-    service_toml = out / "service.toml"
-    service_toml.write_text(f'[service]\ndefault_law = "{config.law}"\n')
     key_file = run_key_file(out)
     link = LinkOptions(
         transport=config.transport,
@@ -112,28 +101,10 @@ def run(config: DemoConfig) -> int:
         out_dir=out,
         link=link,
     )
-    log_path = out / "service.log"
-    with log_path.open("w") as service_log:
-        service = subprocess.Popen(
-            [
-                *service_command(config, port, service_toml),
-                *(["--key-file", str(key_file)] if key_file is not None else []),
-                "--stats",
-                str(out / "service.json"),
-            ],
-            stdout=service_log,
-            stderr=subprocess.STDOUT,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
-        try:
-            summaries = fly_all(vehicles, threading.Event())
-        finally:
-            service.send_signal(signal.SIGTERM)
-            try:
-                service.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                service.kill()
-                service.wait()
+    with ServiceProcess(
+        out, port, law=config.law, key_file=key_file, transport=config.transport
+    ) as service:
+        summaries = fly_all(vehicles, threading.Event())
     scenario = load_scenario(config.scenario_path)
     case = scenario.case(config.case_id)
     records = [s for s in summaries if "landed" in s]
@@ -161,6 +132,6 @@ def run(config: DemoConfig) -> int:
             write_case_figures(
                 config.case_id, case.name, config.law, trajectories, scenario, out / "plots"
             )
-    print(f"outputs in {out} (service log: {log_path})", file=sys.stderr)
+    print(f"outputs in {out} (service log: {service.log_path})", file=sys.stderr)
     landed = len(records) == len(summaries) and all(s["landed"] for s in records)
     return 0 if landed else 1

@@ -18,22 +18,20 @@ and ``plots/grid.png`` (heat maps of landed rate, worst miss and mean fuel ratio
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import os
-import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from pdg.demo import DemoConfig, free_port, run_key_file, service_command
+from pdg.demo import free_port, run_key_file
 from pdg.errors import ConfigError
 from pdg.links import LinkOptions
+from pdg.service_process import ServiceProcess
 from pdg.vehicle_cmd import VehicleRunConfig, fly_runs
 from protocol.faults import LinkFaults
 from service.guidance import DEFAULT_LAW
@@ -135,72 +133,40 @@ def cells(config: SweepConfig, tf_s: float) -> dict[str, list[Cell]]:
 
 
 # -- the service processes -------------------------------------------------------------------
-class ServiceProcesses:
-    """The section's ``pdg service`` process; :meth:`restart` kills it and starts another on
-    the same port. Each process writes ``service-<n>.log`` and ``service-<n>.json`` (stats)."""
+class RestartableService:
+    """The section's ``pdg service``; :meth:`restart` kills it (SIGKILL) and starts the next
+    generation on the same port. Generation n writes ``service-<n>.log`` and its stats to
+    ``service-<n>.json``."""
 
-    def __init__(self, demo: DemoConfig, port: int, out: Path, key_file: Path | None) -> None:
-        self._demo, self._port, self._out, self._key_file = demo, port, out, key_file
-        self._toml = out / "service.toml"
-        self._toml.write_text(f'[service]\ndefault_law = "{demo.law}"\n')
-        self.generations = 0
-        self._process: Any = None
-        self._log: Any = None
+    def __init__(self, out: Path, port: int, law: str, key_file: Path | None) -> None:
+        self._out, self._port, self._law, self._key_file = out, port, law, key_file
+        self.generations: list[ServiceProcess] = []
+        self._start()
 
-    def start(self) -> None:
-        import subprocess
-
-        n = self.generations = self.generations + 1
-        self._log = (self._out / f"service-{n}.log").open("w")
-        stats = self._out / f"service-{n}.json"
-        self._process = subprocess.Popen(
-            [
-                *service_command(self._demo, self._port, self._toml),
-                *(["--key-file", str(self._key_file)] if self._key_file is not None else []),
-                "--stats",
-                str(stats),
-            ],
-            stdout=self._log,
-            stderr=subprocess.STDOUT,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    def _start(self) -> None:
+        self.generations.append(
+            ServiceProcess(
+                self._out,
+                self._port,
+                law=self._law,
+                key_file=self._key_file,
+                name=f"service-{len(self.generations) + 1}",
+            )
         )
 
     def restart(self) -> None:
-        self._process.kill()
-        self._process.wait()
-        self._log.close()
-        self.start()
+        self.generations[-1].kill()
+        self._start()
 
     def stop(self) -> None:
-        import subprocess
-
-        self._process.send_signal(signal.SIGTERM)
-        try:
-            self._process.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            self._process.kill()
-            self._process.wait()
-        self._log.close()
+        self.generations[-1].stop()
 
     def stats(self, generation: int) -> dict[str, Any]:
-        path = self._out / f"service-{generation}.json"
-        return json.loads(path.read_text()) if path.exists() else {}
-
-
-@contextlib.contextmanager
-def running_services(
-    demo: DemoConfig, port: int, out: Path, key_file: Path | None
-) -> Iterator[ServiceProcesses]:
-    services = ServiceProcesses(demo, port, out, key_file)
-    services.start()
-    try:
-        yield services
-    finally:
-        services.stop()
+        return self.generations[generation - 1].stats()
 
 
 def restart_when(
-    services: ServiceProcesses, at_s: float, stop: threading.Event
+    services: RestartableService, at_s: float, stop: threading.Event
 ) -> Callable[[list[VehicleRuntime]], None]:
     """A fleet watcher that restarts the service once every lander has flown ``at_s``."""
 
@@ -225,7 +191,6 @@ def fly_section(
     out = config.out_dir / section
     out.mkdir(parents=True, exist_ok=True)
     port = free_port()
-    demo = DemoConfig(case_id=config.case_id, law=config.law, out_dir=out)
     key_file = run_key_file(out)
     runs = []
     for k, cell in enumerate(section_cells):
@@ -250,12 +215,13 @@ def fly_section(
             )
         )
     stop = threading.Event()
-    with running_services(demo, port, out, key_file) as services:
+    services = RestartableService(out, port, config.law, key_file)
+    try:
         watch = restart_when(services, config.restart_at_s, stop) if section == "restart" else None
-        try:
-            summaries = fly_runs(runs, stop, watch)
-        finally:
-            stop.set()
+        summaries = fly_runs(runs, stop, watch)
+    finally:
+        stop.set()
+        services.stop()
     if section == "restart":
         for summary in summaries[0]:
             summary["restart"] = restart_record(summary, services.stats(2), config)

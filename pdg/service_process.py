@@ -1,0 +1,98 @@
+"""A ``pdg service`` subprocess, as ``pdg demo``, ``pdg faults``, ``pdg capacity`` and
+``pdg bench`` run it: its own TOML, log and ``--stats`` JSON, stopped with SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Literal
+
+from protocol.closing import Closing
+from service.guidance import DEFAULT_LAW
+
+UP_LINE = "guidance service up"
+"""What the service logs once its loop runs (``service.server``)."""
+
+
+class ServiceProcess(Closing):
+    """``pdg service`` serving ``law`` over zenoh (the embedded loopback listener on ``port``)
+    or UDP (127.0.0.1:``port``), started on construction.
+
+    Signed with ``key_file``, or with the environment's key when that is ``None``; unsigned
+    (``--insecure-no-signing``) when ``signed`` is False. ``<name>.toml``, ``<name>.log`` and
+    ``<name>.json`` (stats) are written in ``workdir``. As a context manager it is stopped on
+    leaving (``close``); :meth:`stop` sends SIGTERM and kills it if it outlives the timeout, :meth:`kill`
+    ends it at once (a crash).
+    """
+
+    def __init__(
+        self,
+        workdir: Path,
+        port: int,
+        *,
+        law: str = DEFAULT_LAW,
+        key_file: Path | None = None,
+        signed: bool = True,
+        transport: Literal["zenoh", "udp"] = "zenoh",
+        name: str = "service",
+    ) -> None:
+        self.port = port
+        self.log_path = workdir / f"{name}.log"
+        self.stats_path = workdir / f"{name}.json"
+        toml = workdir / f"{name}.toml"
+        toml.write_text(f'[service]\ndefault_law = "{law}"\n')
+        cmd = [sys.executable, "-m", "pdg.cli", "service", "--config", str(toml)]
+        if transport == "udp":
+            cmd += ["--transport", "udp", "--udp-service", f"127.0.0.1:{port}"]
+        else:
+            cmd += ["--port", str(port)]
+        if not signed:
+            cmd += ["--insecure-no-signing"]
+        elif key_file is not None:
+            cmd += ["--key-file", str(key_file)]
+        cmd += ["--stats", str(self.stats_path)]
+        with self.log_path.open("w") as log:
+            self.process = subprocess.Popen(
+                cmd,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
+
+    def close(self) -> None:
+        self.stop()
+
+    def wait_up(self, timeout_s: float = 30.0) -> None:
+        """Return once the service's loop runs; raise with its log if it died or never did."""
+        deadline = time.monotonic() + timeout_s
+        while UP_LINE not in self.log_path.read_text():
+            if self.process.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError("service did not start:\n" + self.log_path.read_text())
+            time.sleep(0.05)
+
+    def kill(self) -> None:
+        """SIGKILL now: no stats are written, as after a crash."""
+        self.process.kill()
+        self.process.wait()
+
+    def stop(self, timeout_s: float = 10.0) -> tuple[int, float]:
+        """SIGTERM; (exit status, seconds to exit). Killed if it outlives ``timeout_s``."""
+        if self.process.poll() is not None:
+            return self.process.returncode, 0.0
+        start = time.monotonic()
+        self.process.send_signal(signal.SIGTERM)
+        try:
+            rc = self.process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            rc = self.process.wait()
+        return rc, time.monotonic() - start
+
+    def stats(self) -> dict[str, Any]:
+        """The ``--stats`` JSON it wrote on exit (empty if it wrote none)."""
+        return json.loads(self.stats_path.read_text()) if self.stats_path.exists() else {}
