@@ -26,8 +26,8 @@ class ServiceProcess(Closing):
     Signed with ``key_file``, or with the environment's key when that is ``None``; unsigned
     (``--insecure-no-signing``) when ``signed`` is False. ``<name>.toml``, ``<name>.log`` and
     ``<name>.json`` (stats) are written in ``workdir``. As a context manager it is stopped on
-    leaving (``close``); :meth:`stop` sends SIGTERM and kills it if it outlives the timeout, :meth:`kill`
-    ends it at once (a crash).
+    leaving (``close``); :meth:`stop` sends SIGTERM and kills it if it outlives the timeout,
+    :meth:`kill` ends it at once (a crash).
     """
 
     def __init__(
