@@ -561,10 +561,13 @@ class Codec:
         if msg_id in _STATE_HALVES:  # every state: skip pymavlink's generic decode
             part = _state_half(msg_type, frame[HEADER_LEN : HEADER_LEN + payload_len])
             return Decoded(system_id, component_id, part, seq, signed)
-        try:
-            msg = self._parser.decode(bytearray(frame))
-        except mav.MAVError as exc:
-            raise DecodeError("malformed", exc.message) from None
+        if msg_id == mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:  # every setpoint: likewise
+            msg = _scalar_message(msg_type, frame[HEADER_LEN : HEADER_LEN + payload_len])
+        else:
+            try:
+                msg = self._parser.decode(bytearray(frame))
+            except mav.MAVError as exc:
+                raise DecodeError("malformed", exc.message) from None
         self._check_addressed_to_me(msg)
         return Decoded(system_id, component_id, self._to_domain(msg, msg_id), seq, signed)
 
@@ -657,6 +660,15 @@ class Codec:
 
 
 _STATE_HALVES = frozenset((mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_PDG_MASS))
+
+
+def _scalar_message(msg_type: Any, payload: bytes) -> Any:
+    """A message without array fields from a checked frame's payload, built as pymavlink's
+    decode builds it (trailing zeros restored, wire order mapped back to declared order) but
+    without re-checking what :meth:`Codec._decode` has checked."""
+    size = msg_type.unpacker.size
+    values = msg_type.unpacker.unpack(payload[:size].ljust(size, b"\0"))
+    return msg_type(*(values[i] for i in msg_type.orders))
 
 
 def _state_half(msg_type: Any, payload: bytes) -> PositionPart | MassPart:

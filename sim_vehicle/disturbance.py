@@ -1,6 +1,6 @@
 """External disturbance acceleration of Sec. 4: d = A sin(w t) + N(0, sigma) per axis.
 
-The noise is drawn once per control sample from a seeded generator and held over the sample;
+The noise is drawn for every control sample from a seeded generator and held over the sample;
 the sinusoid is evaluated at the continuous sub-step time.
 """
 
@@ -32,6 +32,8 @@ class DisturbanceSample:
         return wave + float(self.noise_m_s2[0]), wave + float(self.noise_m_s2[1])
 
 
-def draw(model: Disturbance, rng: np.random.Generator) -> DisturbanceSample:
-    """Draw the held noise for the next control sample (always draws, so streams stay aligned)."""
-    return DisturbanceSample(model, model.sigma_m_s2 * rng.standard_normal(2))
+def noise_table(model: Disturbance, rng: np.random.Generator, samples: int) -> NDArray[np.float64]:
+    """The held noise of ``samples`` control samples, one row each, drawn in one call: the
+    same numbers as drawing two normals per sample in turn (numpy's generators fill arrays in
+    order), at a fraction of the cost. Always drawn, so a zero sigma keeps streams aligned."""
+    return model.sigma_m_s2 * rng.standard_normal((samples, 2))

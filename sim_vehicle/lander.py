@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim_vehicle.disturbance import draw
+from sim_vehicle.disturbance import DisturbanceSample, noise_table
 from sim_vehicle.dynamics import TruthState, propagate
 from sim_vehicle.outcome import Outcome, Trajectory, evaluate
 from sim_vehicle.scenario import Disturbance, InitialState, Mission, Vehicle
@@ -30,7 +30,7 @@ class Lander:
         rng: np.random.Generator,
     ) -> None:
         self.vehicle, self.mission, self.disturbance = vehicle, mission, disturbance
-        self._rng = rng
+        self._noise = noise_table(disturbance, rng, mission.steps)
         self.state = TruthState(
             0.0,
             np.array([initial.rx_m, initial.rz_m]),
@@ -60,9 +60,8 @@ class Lander:
         self._forces.append(force if force.ndim == 1 else force.mean(axis=0))
         if weights is not None:
             self._weights.append(np.asarray(weights, dtype=float))
-        nxt = propagate(
-            self.state, force, self.vehicle, self.mission, draw(self.disturbance, self._rng)
-        )
+        sample = DisturbanceSample(self.disturbance, self._noise[self.step_index])
+        nxt = propagate(self.state, force, self.vehicle, self.mission, sample)
         self.step_index += 1
         self.state = TruthState(
             self.step_index * self.mission.dt_s, nxt.r_m, nxt.v_m_s, nxt.mass_kg

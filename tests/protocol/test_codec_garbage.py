@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocol.codec import Codec, Other
+from protocol.dialect.generated import pdg as mav
 from protocol.errors import DecodeError
 from protocol.messages import Heartbeat, Setpoint, StatusText, VehicleState
 from protocol.signing import Signing
@@ -231,3 +232,57 @@ def test_ground_tool_messages_decode_to_other() -> None:
     assert param.fields["param_id"] == "PDG_DT_S"
     assert param.fields["param_index"] == 3
     assert isinstance(gcs.decode(vehicle.encode_sys_status()).message, Other)
+
+
+# --- the setpoint fast path decodes what pymavlink's generic decode does ----------------------
+
+SETPOINT_TYPE = mav.MAVLink_set_position_target_local_ned_message
+F32 = st.one_of(st.just(0.0), st.floats(width=32, allow_nan=True, allow_infinity=True))
+
+
+def test_setpoint_message_has_no_array_fields() -> None:
+    """``_scalar_message`` maps wire order to declared order field by field: no arrays."""
+    assert sum(SETPOINT_TYPE.lengths) == len(SETPOINT_TYPE.lengths)
+
+
+def _domain_or_reason(codec: Codec, frame: bytes, *, generic: bool) -> object:
+    try:
+        if generic:  # pymavlink's decode, then the codec's own checks and conversion
+            msg = codec._parser.decode(bytearray(frame))
+            codec._check_addressed_to_me(msg)
+            return codec._to_domain(msg, SETPOINT_TYPE.id)
+        return codec.decode(frame).message
+    except DecodeError as err:
+        return err.reason
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    time_boot_ms=st.integers(0, 2**32 - 1),
+    fields=st.lists(F32, min_size=11, max_size=11),
+    type_mask=st.sampled_from([3647, 3135, 0, 65535, 3583]),
+    target=st.sampled_from([(1, 1), (0, 0), (2, 1), (1, 7)]),
+    frame_id=st.sampled_from([mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_NED]),
+    zero_tail=st.booleans(),
+)
+def test_setpoint_fast_path_matches_pymavlink_decode(
+    time_boot_ms: int,
+    fields: list[float],
+    type_mask: int,
+    target: tuple[int, int],
+    frame_id: int,
+    zero_tail: bool,
+) -> None:
+    if zero_tail:  # trailing zero bytes are trimmed on the wire and must come back
+        fields[-2:] = [0.0, 0.0]
+        target = (0, 0)
+    sender = mav.MAVLink(None, srcSystem=GUIDANCE[0], srcComponent=GUIDANCE[1])
+    msg = SETPOINT_TYPE(time_boot_ms, *target, frame_id, type_mask, *fields)
+    frame = bytes(msg.pack(sender))
+    fast = _domain_or_reason(Codec(*VEHICLE), frame, generic=False)
+    generic = _domain_or_reason(Codec(*VEHICLE), frame, generic=True)
+    if isinstance(fast, Setpoint) and isinstance(generic, Setpoint):
+        assert (fast.time_s, fast.kind) == (generic.time_s, generic.kind)
+        np.testing.assert_array_equal(fast.value, generic.value)
+    else:
+        assert fast == generic

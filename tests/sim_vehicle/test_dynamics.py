@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sim_vehicle.disturbance import DisturbanceSample, draw
+from sim_vehicle.disturbance import DisturbanceSample, noise_table
 from sim_vehicle.dynamics import TruthState, clip_to_box, propagate
 from sim_vehicle.scenario import Disturbance, Mission, Vehicle, load_scenario
 
@@ -134,20 +134,24 @@ def test_sinusoidal_disturbance_integrates_to_cosine() -> None:
 
 def test_same_seed_same_draws() -> None:
     model = SCENARIO.disturbance
-    assert draw(model, np.random.default_rng(42)).noise_m_s2.shape == (2,)
-    rng1, rng2 = np.random.default_rng(7), np.random.default_rng(7)
-    seq1 = np.array([draw(model, rng1).noise_m_s2 for _ in range(100)])
-    seq2 = np.array([draw(model, rng2).noise_m_s2 for _ in range(100)])
+    assert noise_table(model, np.random.default_rng(42), 3).shape == (3, 2)
+    seq1 = noise_table(model, np.random.default_rng(7), 100)
+    seq2 = noise_table(model, np.random.default_rng(7), 100)
     np.testing.assert_array_equal(seq1, seq2)
-    rng3 = np.random.default_rng(8)
-    seq3 = np.array([draw(model, rng3).noise_m_s2 for _ in range(100)])
-    assert not np.array_equal(seq1, seq3)
+    assert not np.array_equal(seq1, noise_table(model, np.random.default_rng(8), 100))
+
+
+def test_noise_table_is_the_per_sample_draws() -> None:
+    """One call for the whole descent gives what two normals per sample in turn give."""
+    model = SCENARIO.disturbance
+    rng = np.random.default_rng(11)
+    one_by_one = np.array([model.sigma_m_s2 * rng.standard_normal(2) for _ in range(500)])
+    np.testing.assert_array_equal(noise_table(model, np.random.default_rng(11), 500), one_by_one)
 
 
 def test_noise_scale_matches_sigma() -> None:
     model = Disturbance(0.0, 0.2, 0.1)
-    rng = np.random.default_rng(0)
-    noise = np.array([draw(model, rng).noise_m_s2 for _ in range(20000)])
+    noise = noise_table(model, np.random.default_rng(0), 20000)
     assert noise.std(axis=0) == pytest.approx([0.1, 0.1], rel=0.03)
     assert np.all(np.abs(noise.mean(axis=0)) < 0.005)
 
@@ -155,10 +159,11 @@ def test_noise_scale_matches_sigma() -> None:
 def test_zero_sigma_is_pure_sinusoid_and_keeps_stream_aligned() -> None:
     model = Disturbance(0.5, 0.2, 0.0)
     rng_a, rng_b = np.random.default_rng(3), np.random.default_rng(3)
-    for _ in range(5):
-        sample = draw(model, rng_a)
+    table = noise_table(model, rng_a, 5)
+    noise_table(Disturbance(0.5, 0.2, 0.1), rng_b, 5)
+    for row in table:
+        sample = DisturbanceSample(model, row)
         np.testing.assert_array_equal(sample.noise_m_s2, [0.0, 0.0])
-        draw(Disturbance(0.5, 0.2, 0.1), rng_b)
         for t in (0.0, 1.3, 7.9, 49.95):
             np.testing.assert_array_equal(sample.at(t), [0.5 * np.sin(0.2 * t)] * 2)
     # the zero-sigma draws consumed the stream exactly like the noisy ones
@@ -167,6 +172,6 @@ def test_zero_sigma_is_pure_sinusoid_and_keeps_stream_aligned() -> None:
 
 def test_disturbance_off_is_zero() -> None:
     off = SCENARIO.disturbance.off
-    sample = draw(off, np.random.default_rng(1))
+    sample = DisturbanceSample(off, noise_table(off, np.random.default_rng(1), 1)[0])
     for t in (0.0, 2.0, 33.3):
         np.testing.assert_array_equal(sample.at(t), [0.0, 0.0])
