@@ -18,6 +18,7 @@ from protocol.udp_transport import UdpServiceTransport, UdpVehicleTransport
 from protocol.zenoh_transport import (
     DEFAULT_EMBEDDED_PORT,
     ZenohConfig,
+    ZenohFleetInbox,
     ZenohServiceTransport,
     ZenohVehicleTransport,
 )
@@ -82,12 +83,25 @@ def service_transport(options: LinkOptions) -> ZenohServiceTransport | UdpServic
 
 
 def vehicle_transport(
-    options: LinkOptions, name: str, session: object | None = None
+    options: LinkOptions,
+    name: str,
+    session: object | None = None,
+    fleet_inbox: ZenohFleetInbox | None = None,
 ) -> ZenohVehicleTransport | UdpVehicleTransport:
+    """Vehicle ``name``'s endpoint; over zenoh on ``session`` when given, and fed by
+    ``fleet_inbox`` (the process's one subscriber) instead of a subscriber of its own."""
     if options.transport == "udp":
         return UdpVehicleTransport(("127.0.0.1", 0), options.udp_service)
     if session is not None:
-        return ZenohVehicleTransport(None, name, session=session)  # type: ignore[arg-type]
+        transport = ZenohVehicleTransport(
+            None,
+            name,
+            session=session,  # type: ignore[arg-type]
+            subscribe=fleet_inbox is None,
+        )
+        if fleet_inbox is not None:
+            fleet_inbox.register(transport)
+        return transport
     return ZenohVehicleTransport(options.zenoh("vehicle"), name)
 
 

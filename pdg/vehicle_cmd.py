@@ -23,7 +23,7 @@ from pdg.links import LinkOptions, vehicle_codec, vehicle_transport
 from pdg.service_cmd import install_stop_handlers
 from protocol.faults import FaultyTransport
 from protocol.link import MavlinkLink
-from protocol.zenoh_transport import open_session
+from protocol.zenoh_transport import ZenohFleetInbox, open_session
 from service.guidance import DEFAULT_LAW
 from sim_vehicle.failsafe import FailsafeConfig
 from sim_vehicle.fleet import can_fly_together, fly_fleet
@@ -133,6 +133,7 @@ def open_flight(
     ic: int,
     session: Any,
     start_phase_s: float = 0.0,
+    fleet_inbox: ZenohFleetInbox | None = None,
 ) -> Flight:
     """Open vehicle ``ic``'s tlog, transport and ground endpoint on ``stack``."""
     name = vehicle_name(config.name_prefix, config.case_id, ic)
@@ -156,7 +157,7 @@ def open_flight(
     initial = scenario.case(config.case_id).initial_states[ic]
     started = time.perf_counter()
     tlog = stack.enter_context(TlogWriter(config.out_dir / f"{name}.tlog"))
-    transport = vehicle_transport(config.link, name, session)
+    transport = vehicle_transport(config.link, name, session, fleet_inbox)
     stack.enter_context(transport)
     ground = stack.enter_context(ground_station(config, scenario, ic, system_id))
     # downlink faults on what the vehicle sends, uplink on what it receives; the wrapper owns
@@ -205,16 +206,17 @@ def fly_runs(
         planned.extend((config, scenario, ic) for ic in ics)
     first = configs[0]
     with contextlib.ExitStack() as stack:
-        session = None
+        session, inbox = None, None
         if first.link.transport == "zenoh":
             session = open_session(first.link.zenoh("vehicle"))
             stack.callback(session.close)
+            inbox = stack.enter_context(ZenohFleetInbox(session))
         flights = []
         for k, (config, scenario, ic) in enumerate(planned):
             # realtime: the vehicles' samples are spread evenly over one sample period
             period = scenario.mission.dt_s / config.speed if config.mode == "realtime" else 0.0
             flights.append(
-                open_flight(stack, config, scenario, ic, session, period * k / len(planned))
+                open_flight(stack, config, scenario, ic, session, period * k / len(planned), inbox)
             )
         runtimes = [f.runtime for f in flights]
         watcher = None
@@ -222,7 +224,7 @@ def fly_runs(
             watcher = threading.Thread(target=watch, args=(runtimes,), daemon=True)
             watcher.start()
         if can_fly_together(runtimes):
-            fly_fleet(runtimes, stop)
+            fly_fleet(runtimes, stop, pump=None if inbox is None else inbox.pump)
         else:
             threads = [threading.Thread(target=r.run, args=(stop,), daemon=True) for r in runtimes]
             for t in threads:

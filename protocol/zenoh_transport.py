@@ -234,6 +234,7 @@ class ZenohVehicleTransport(_ZenohEndpoint):
         *,
         session: zenoh.Session | None = None,
         inbox_capacity: int = 4096,
+        subscribe: bool = True,
     ) -> None:
         self.vehicle_name = keys.check_vehicle_name(vehicle_name)
         super().__init__(session_config, session, inbox_capacity)
@@ -241,15 +242,21 @@ class ZenohVehicleTransport(_ZenohEndpoint):
             self._publisher = self._declare_publisher(keys.vehicle_out(vehicle_name))
             self._watch = _MatchWatch(self._publisher)
             self._entities.append(self._watch.listener)
-            self._entities.append(
-                self._session.declare_subscriber(
-                    keys.vehicle_in(vehicle_name),
-                    direct_callback(lambda s: self._enqueue(SERVICE_PEER, s)),
+            if subscribe:
+                self._entities.append(
+                    self._session.declare_subscriber(
+                        keys.vehicle_in(vehicle_name),
+                        direct_callback(lambda s: self._enqueue(SERVICE_PEER, s)),
+                    )
                 )
-            )
         except BaseException:
             self.close()
             raise
+
+    def deliver(self, payload: bytes) -> None:
+        """Queue a frame heard for this vehicle by someone else's subscriber
+        (:class:`ZenohFleetInbox`), as this endpoint's own subscriber would."""
+        self._inbox.put(Datagram(SERVICE_PEER, payload))
 
     def send(self, payload: bytes, peer: str | None = None) -> None:
         """Publish one frame on ``pdg/<name>/mavlink/out`` (``peer`` is ignored)."""
@@ -261,6 +268,45 @@ class ZenohVehicleTransport(_ZenohEndpoint):
         """Wait until a subscriber (the service) hears this vehicle; else TransportTimeout."""
         if not self._watch.event.wait(max(timeout_s, 0.0)):
             raise TransportTimeout(f"no subscriber on {keys.vehicle_out(self.vehicle_name)}")
+
+
+class ZenohFleetInbox(Closing):
+    """One subscriber on ``pdg/*/mavlink/in`` for every vehicle of a process, feeding a zenoh
+    ring channel that the fleet's own thread drains (:meth:`pump`) into each vehicle's
+    endpoint (made with ``subscribe=False``). Like the service's, it needs no Python callback:
+    zenoh's threads never wait for the GIL the fleet holds. Frames for vehicles not registered
+    here (another process's) are counted in ``foreign`` and dropped."""
+
+    def __init__(self, session: zenoh.Session, capacity: int = 65536) -> None:
+        self._vehicles: dict[str, ZenohVehicleTransport] = {}
+        self.foreign = 0
+        try:
+            self._subscriber = session.declare_subscriber(
+                keys.ALL_VEHICLES_IN, zenoh.handlers.RingChannel(capacity)
+            )
+        except zenoh.ZError as exc:
+            raise TransportError(f"cannot subscribe {keys.ALL_VEHICLES_IN}: {exc}") from None
+
+    def register(self, transport: ZenohVehicleTransport) -> None:
+        self._vehicles[transport.vehicle_name] = transport
+
+    def pump(self) -> int:
+        """Hand every frame queued so far to its vehicle; returns how many were handed on."""
+        handed = 0
+        while (sample := self._subscriber.try_recv()) is not None:
+            if sample.kind != zenoh.SampleKind.PUT:
+                continue
+            try:
+                vehicle = self._vehicles[keys.vehicle_of(str(sample.key_expr))]
+            except (KeyError, ValueError):
+                self.foreign += 1
+                continue
+            vehicle.deliver(sample.payload.to_bytes())
+            handed += 1
+        return handed
+
+    def close(self) -> None:
+        _undeclare(self._subscriber)
 
 
 class ZenohServiceTransport(_ZenohEndpoint):

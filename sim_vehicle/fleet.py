@@ -26,6 +26,10 @@ class Notifying(Protocol):
     def set_notify(self, callback: Callable[[], None] | None) -> None: ...
 
 
+PUMP_POLL_S = 0.0005
+"""How often a fleet with a shared subscriber looks for frames when nothing else is due [s]."""
+
+
 def can_fly_together(runtimes: Sequence[VehicleRuntime]) -> bool:
     """True when every vehicle's transport can notify (zenoh, in-memory, and their faulty
     wrappers); a UDP socket cannot, and such vehicles fly a thread each."""
@@ -53,8 +57,13 @@ def fly_fleet(
     runtimes: Sequence[VehicleRuntime],
     stop: threading.Event,
     clock: Callable[[], float] = time.monotonic,
+    pump: Callable[[], int] | None = None,
 ) -> None:
-    """Fly every runtime to its end on this thread (their summaries are on the runtimes)."""
+    """Fly every runtime to its end on this thread (their summaries are on the runtimes).
+
+    ``pump``, when given, hands the frames a shared subscriber has queued to the vehicles'
+    transports (:class:`protocol.zenoh_transport.ZenohFleetInbox`); the loop then calls it on
+    every turn and looks at least every ``PUMP_POLL_S``."""
     wake = threading.Event()
     ready: deque[int] = deque()
     for i, runtime in enumerate(runtimes):
@@ -104,6 +113,8 @@ def fly_fleet(
                     runtime.stop()
                 return
             wake.clear()
+            if pump is not None:
+                pump()  # queues frames and marks their vehicles ready, on this thread
             touched: set[int] = set()
             while ready:
                 i = ready.popleft()
@@ -118,6 +129,8 @@ def fly_fleet(
                 drain_guarded(i)  # a fault model releases what fell due; queued ones first
                 _guarded(runtimes[i], runtimes[i].on_timer)
                 touched.add(i)
+                if pump is not None:
+                    pump()
                 while ready:  # setpoints that came in meanwhile go before the next timer
                     j = ready.popleft()
                     touched.add(j)
@@ -128,6 +141,8 @@ def fly_fleet(
                     done[i] = True
                     active -= 1
             wait = (timers[0][0] - clock()) if timers else STOP_POLL_S
+            if pump is not None:
+                wait = min(wait, PUMP_POLL_S)
             if wait > 0.0 and not ready:
                 wake.wait(min(wait, STOP_POLL_S))
     finally:

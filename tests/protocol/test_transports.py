@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from protocol.udp_transport import UdpServiceTransport, UdpVehicleTransport, par
 from protocol.zenoh_transport import (
     SERVICE_PEER,
     ZenohConfig,
+    ZenohFleetInbox,
     ZenohServiceTransport,
     ZenohVehicleTransport,
     open_session,
@@ -104,6 +106,35 @@ def test_zenoh_peer_to_peer(port: int) -> None:
     assert service.session.is_closed()
     with pytest.raises(TransportClosed):
         service.send(b"x", "lander1")
+
+
+def test_one_fleet_inbox_feeds_every_vehicle_of_a_process(port: int) -> None:
+    """Vehicles made with ``subscribe=False`` hear nothing until the process's one subscriber
+    is pumped; then each gets its own frames, and frames for vehicles not registered there are
+    counted as foreign."""
+    with (
+        ZenohServiceTransport(ZenohConfig.embedded_service(port)) as service,
+        open_session(ZenohConfig.embedded_vehicle(port)) as session,
+        ZenohFleetInbox(session) as inbox,
+        ZenohVehicleTransport(None, "lander1", session=session, subscribe=False) as one,
+        ZenohVehicleTransport(None, "lander2", session=session, subscribe=False) as two,
+    ):
+        inbox.register(one)
+        inbox.register(two)
+        for name in ("lander1", "lander2", "lander3"):
+            service.wait_matched(TIMEOUT_S, name)  # the inbox's pdg/*/mavlink/in matches all
+        for name in ("lander1", "lander2", "lander3"):
+            service.send(f"for {name}".encode(), name)
+        handed, deadline = 0, time.monotonic() + TIMEOUT_S
+        while handed + inbox.foreign < 3 and time.monotonic() < deadline:
+            handed += inbox.pump()
+            time.sleep(0.001)
+        assert (handed, inbox.foreign) == (2, 1)
+        for vehicle, payload in ((one, b"for lander1"), (two, b"for lander2")):
+            datagram = vehicle.recv(0.0)
+            assert (datagram.peer, datagram.payload) == (SERVICE_PEER, payload)
+            with pytest.raises(TransportTimeout):
+                vehicle.recv(0.0)
 
 
 @pytest.fixture
