@@ -47,10 +47,10 @@ from typing import Any
 import numpy as np
 
 from pdg.closed_loop import fly, guidance_problem, ic_rng
-from pdg.demo import free_port
 from pdg.errors import ConfigError, PdgError
+from pdg.keygen import write_key
 from pdg.links import LinkOptions, vehicle_codec, vehicle_transport
-from pdg.service_process import ServiceProcess
+from pdg.service_process import ServiceProcess, free_port
 from protocol.announcement import announcement_of
 from protocol.codec import time_ms
 from protocol.errors import TransportTimeout
@@ -63,7 +63,6 @@ from protocol.messages import (
     Setpoint,
     VehicleState,
 )
-from protocol.signing import generate_key
 from protocol.zenoh_transport import (
     ZenohConfig,
     ZenohServiceTransport,
@@ -695,8 +694,7 @@ def run(config: BenchConfig) -> int:
     with tempfile.TemporaryDirectory(prefix="pdg-bench-") as tmp:
         work = Path(tmp)
         key_file = work / "mavlink.key"
-        key_file.write_text(generate_key() + "\n")
-        key_file.chmod(0o600)
+        write_key(key_file)
         ctx = Context(config, key_file, work)
         for name in names:
             print(f"pdg bench: {name} ...", file=sys.stderr)

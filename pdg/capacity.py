@@ -36,10 +36,10 @@ import numpy as np
 import zenoh
 
 from pdg.closed_loop import fly, ic_rng
-from pdg.demo import free_port
 from pdg.errors import ConfigError
+from pdg.keygen import write_key
 from pdg.links import SERVICE_SYSTEM_ID
-from pdg.service_process import ServiceProcess
+from pdg.service_process import ServiceProcess, free_port
 from protocol import keys
 from protocol.announcement import announcement_of
 from protocol.codec import Codec, split_frames
@@ -55,7 +55,7 @@ from protocol.messages import (
     StatusText,
     VehicleState,
 )
-from protocol.signing import Signing, generate_key, parse_key
+from protocol.signing import Signing, parse_key
 from protocol.zenoh_transport import ZenohConfig, open_session
 from service.guidance import DEFAULT_LAW, make_law
 from sim_vehicle.scenario import load_scenario
@@ -330,7 +330,7 @@ def loaded_service(
     key_file = None
     if sign:
         key_file = workdir / "mavlink.key"
-        key_file.write_text(generate_key() + "\n")
+        write_key(key_file)
     service = ServiceProcess(
         workdir, free_port(), law=law, key_file=key_file, signed=key_file is not None
     )

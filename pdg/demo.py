@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import socket
 import sys
 import threading
 from collections import Counter
@@ -21,13 +20,12 @@ from typing import Any, Literal
 
 import numpy as np
 
-from pdg.keygen import write_key
+from pdg.keygen import run_key_file
 from pdg.links import LinkOptions
 from pdg.records import format_case_table
-from pdg.service_process import ServiceProcess
+from pdg.service_process import ServiceProcess, free_port
 from pdg.vehicle_cmd import VehicleRunConfig, fly_all, vehicle_name
 from protocol.faults import LinkFaults
-from protocol.signing import configured_key
 from service.guidance import DEFAULT_LAW
 from sim_vehicle.outcome import Trajectory
 from sim_vehicle.scenario import load_scenario
@@ -49,23 +47,6 @@ class DemoConfig:
     """Injected into what each vehicle receives; ``None``: none (see protocol.faults)."""
     downlink_faults: LinkFaults | None = None
     """Injected into what each vehicle sends."""
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def run_key_file(out: Path) -> Path | None:
-    """No $PDG_MAVLINK_KEY: a fresh signing key for this run, written to ``out/mavlink.key``
-    (mode 0600); with it set, ``None`` (every process reads the environment)."""
-    if configured_key() is not None:
-        return None
-    key_file = out / "mavlink.key"
-    key_file.unlink(missing_ok=True)
-    write_key(key_file)
-    return key_file
 
 
 def fault_totals(summaries: list[dict[str, Any]]) -> dict[str, dict[str, int]]:

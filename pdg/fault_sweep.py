@@ -28,10 +28,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from pdg.demo import free_port, run_key_file
 from pdg.errors import ConfigError
+from pdg.keygen import run_key_file
 from pdg.links import LinkOptions
-from pdg.service_process import ServiceProcess
+from pdg.service_process import ServiceProcess, free_port
 from pdg.vehicle_cmd import VehicleRunConfig, fly_runs
 from protocol.faults import LinkFaults
 from service.guidance import DEFAULT_LAW
@@ -185,9 +185,10 @@ def restart_when(
 
 # -- one section -----------------------------------------------------------------------------
 def fly_section(
-    config: SweepConfig, section: str, section_cells: Sequence[Cell]
+    config: SweepConfig, section: str, section_cells: Sequence[Cell], dt_s: float
 ) -> list[list[dict[str, Any]]]:
-    """Fly every cell of ``section`` in one realtime run; the vehicle summaries per cell."""
+    """Fly every cell of ``section`` in one realtime run (control sample ``dt_s``); the vehicle
+    summaries per cell."""
     out = config.out_dir / section
     out.mkdir(parents=True, exist_ok=True)
     port = free_port()
@@ -224,7 +225,7 @@ def fly_section(
         services.stop()
     if section == "restart":
         for summary in summaries[0]:
-            summary["restart"] = restart_record(summary, services.stats(2), config)
+            summary["restart"] = restart_record(summary, services.stats(2), dt_s)
     for cell, cell_summaries in zip(section_cells, summaries, strict=True):
         if cell.outage is not None:
             for summary in cell_summaries:
@@ -249,13 +250,9 @@ def failsafe_response(summary: dict[str, Any], since_s: float) -> dict[str, floa
     return found
 
 
-def restart_record(
-    summary: dict[str, Any], stats: dict[str, Any], config: SweepConfig
-) -> dict[str, Any]:
+def restart_record(summary: dict[str, Any], stats: dict[str, Any], dt_s: float) -> dict[str, Any]:
     """When the restarted service first heard the vehicle, first answered it, and how many
-    control samples later the vehicle flew its setpoints again."""
-    scenario = load_scenario(config.scenario_path)
-    dt = scenario.mission.dt_s
+    control samples (of ``dt_s``) later the vehicle flew its setpoints again."""
     name = summary["vehicle"]
     first_state = stats.get("first_state_s", {}).get(name)
     first_setpoint = stats.get("first_setpoint_s", {}).get(name)
@@ -269,7 +266,7 @@ def restart_record(
             ),
             None,
         )
-    samples = None if restored is None else round((restored - first_state) / dt)
+    samples = None if restored is None else round((restored - first_state) / dt_s)
     return {
         "first_state_s": first_state,
         "first_setpoint_s": first_setpoint,
@@ -464,7 +461,7 @@ def run(config: SweepConfig, json_path: Path | None = None) -> int:
             f"{section}: {len(section_cells)} cells x {len(config.ics)} landers ...",
             file=sys.stderr,
         )
-        per_cell = fly_section(config, section, section_cells)
+        per_cell = fly_section(config, section, section_cells, scenario.mission.dt_s)
         results[section] = []
         for cell, cell_records in zip(section_cells, per_cell, strict=True):
             if config.fuel_ratio:

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from pdg.errors import ConfigError
-from protocol.signing import generate_key
+from protocol.signing import configured_key, generate_key
 
 
 def write_key(path: Path) -> None:
@@ -20,6 +20,17 @@ def write_key(path: Path) -> None:
         raise ConfigError("file", f"cannot create: {err.strerror}", str(path)) from None
     with os.fdopen(fd, "w") as f:
         f.write(generate_key() + "\n")
+
+
+def run_key_file(out: Path) -> Path | None:
+    """No $PDG_MAVLINK_KEY: a fresh signing key for this run, written to ``out/mavlink.key``
+    (mode 0600); with it set, ``None`` (every process reads the environment)."""
+    if configured_key() is not None:
+        return None
+    key_file = out / "mavlink.key"
+    key_file.unlink(missing_ok=True)
+    write_key(key_file)
+    return key_file
 
 
 def run(path: Path) -> int:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -17,6 +18,13 @@ from service.guidance import DEFAULT_LAW
 
 UP_LINE = "guidance service up"
 """What the service logs once its loop runs (``service.server``)."""
+
+
+def free_port() -> int:
+    """A loopback TCP port nobody listens on now (for a service's embedded listener)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 class ServiceProcess(Closing):

@@ -71,10 +71,10 @@ def test_failsafe_response_reads_the_first_transitions_after_the_outage_starts()
 def test_restart_record_counts_samples_from_the_new_service_hearing_the_vehicle() -> None:
     summary = _events((25.0, HOLD_EVENT), (25.4, FALLBACK_EVENT), (28.4, RESTORED_EVENT))
     stats = {"first_state_s": {"v": 28.2}, "first_setpoint_s": {"v": 28.3}}
-    record = restart_record(summary, stats, SweepConfig())
+    record = restart_record(summary, stats, 0.1)
     assert record["samples_to_guided"] == 2
     assert record["first_setpoint_s"] == 28.3
-    assert restart_record(summary, {}, SweepConfig())["samples_to_guided"] is None
+    assert restart_record(summary, {}, 0.1)["samples_to_guided"] is None
 
 
 @pytest.mark.timeout(60)
