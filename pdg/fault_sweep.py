@@ -47,6 +47,11 @@ MAX_LANDERS = 249
 HOLD_EVENT = "setpoints stale: holding the last setpoint"
 FALLBACK_EVENT = "setpoint loss: onboard fallback law engaged"
 RESTORED_EVENT = "guidance setpoints restored"
+_RESPONSE_KEYS = {
+    HOLD_EVENT: "hold_s",
+    FALLBACK_EVENT: "fallback_s",
+    RESTORED_EVENT: "guided_again_s",
+}
 
 
 @dataclass(frozen=True)
@@ -238,14 +243,11 @@ def failsafe_response(summary: dict[str, Any], since_s: float) -> dict[str, floa
     ``since_s`` (``None``: it did not happen)."""
     found: dict[str, float | None] = {"hold_s": None, "fallback_s": None, "guided_again_s": None}
     for e in summary.get("events", []):
-        if e["t_s"] < since_s - 1e-9:
+        key = _RESPONSE_KEYS.get(e["event"])
+        if key is None or e["t_s"] < since_s - 1e-9 or found[key] is not None:
             continue
-        key = {
-            HOLD_EVENT: "hold_s",
-            FALLBACK_EVENT: "fallback_s",
-            RESTORED_EVENT: "guided_again_s",
-        }.get(e["event"])
-        if key is not None and found[key] is None and (key != "guided_again_s" or found["hold_s"]):
+        left_guidance = found["hold_s"] is not None or found["fallback_s"] is not None
+        if key != "guided_again_s" or left_guidance:
             found[key] = e["t_s"]
     return found
 

@@ -65,6 +65,9 @@ def test_failsafe_response_reads_the_first_transitions_after_the_outage_starts()
     }
     never = failsafe_response(_events((45.1, HOLD_EVENT), (45.4, FALLBACK_EVENT)), 45.0)
     assert never["guided_again_s"] is None
+    # near touchdown the hold is shorter than a sample: straight to the fallback, and back
+    direct = failsafe_response(_events((49.6, FALLBACK_EVENT), (49.8, RESTORED_EVENT)), 49.5)
+    assert direct == {"hold_s": None, "fallback_s": 49.6, "guided_again_s": 49.8}
 
 
 @pytest.mark.timeout(10)
