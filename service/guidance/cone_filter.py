@@ -224,7 +224,11 @@ def _commanded(inner_state: Any, force: Array) -> Any:
     filter."""
     if type(inner_state) is CriticState:
         return CriticState(
-            inner_state.adaptive, inner_state.previous, force, inner_state.previous_regressor
+            inner_state.adaptive,
+            inner_state.previous,
+            force,
+            inner_state.previous_regressor,
+            inner_state.braking,
         )
     if hasattr(inner_state, "last_force_n"):
         return replace(inner_state, last_force_n=force)

@@ -21,12 +21,16 @@ lists every deviation from the paper. In short, per axis i in (x, z):
   which converge for every W > 0. The path does not: a gain away from 1 also scales the
   gravity-carrying part of the demand and bends the descent into the ground (fixed W = 0.9 or
   1.5 crash, measured). The weights are therefore projected onto a narrow trust region.
-* Fuel: the demand is a = k(T) a_zz + (k(T) - 1) g with a_zz the energy-optimal demand, so a
-  gain k > 1 corrects the zero-effort errors early, as the fuel-optimal descent does, while
-  gravity is carried as it is; k falls to 1 over the final seconds, where the energy-optimal
-  demand lands precisely. psi_a becomes psi_a(y)/k, which keeps eq. (23) returning
-  F tanh(W g(y)) with y = m a / F. Worst fuel ratio behind the filter: 1.141 at k = 1, 1.064
-  with the default schedule (docs/critic.md).
+* Fuel: the demand aims not at the target but at the braking gate
+  (``service.guidance.braking_gate``): the state from which a final burn at 0.65 F_z,max lands
+  at tf, reached by a coast, re-solved from every state and held fixed over the sample. The
+  lander burns early, coasts and brakes on both axes together, as the fuel-optimal descent
+  does; 1 s before the gate the aim switches (latched) to the target. The weights adapt only
+  from then on, while the aim is fixed. Worst fuel ratio behind the filter: 1.141 aiming at the
+  target throughout, 1.033 at the gate (docs/critic.md items 6 and 7).
+* The alternative to the gate: a scheduled gain, a = k(T) a_zz + (k(T) - 1) g, which corrects the
+  zero-effort errors early while gravity is carried as it is; psi_a becomes psi_a(y)/k, which
+  keeps eq. (23) returning F tanh(W g(y)). Worst fuel ratio 1.064 with (4, 10 s, 25 s).
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from typing import ClassVar, Literal
 import numpy as np
 
 from service.guidance.adaptive import AdaptiveState, WeightIntegrator, adapt
+from service.guidance.braking_gate import BrakingGate, braking_gate, gate_errors
 from service.guidance.constraints import state_barrier
 from service.guidance.estimation import disturbance_components
 from service.guidance.problem import (
@@ -93,11 +98,14 @@ def _axis_terms(
     mass: tuple[float, float],
     times: tuple[float, float, float, float],
     gain: tuple[float, float] = (1.0, 0.0),
+    v_aim: float = 0.0,
 ) -> AxisTerms:
     """``critic_regressor`` for one axis in plain floats, the same operations in the same order
     as the array form: y = m a / F, ac = min(|y|, y_c) with atanh(ac) and ln(1 - ac^2) given,
-    slope_c = 1 / (1 - y_c^2), mass = (m, m^2), times = (T, T^2, T^3, T^4), and
-    gain = (k, dk/dt) of the scheduled demand (see :func:`scheduled_gain`)."""
+    slope_c = 1 / (1 - y_c^2), mass = (m, m^2), times = (T, T^2, T^3, T^4),
+    gain = (k, dk/dt) of the scheduled demand (see :func:`scheduled_gain`) and ``v_aim`` the
+    velocity aimed at, T from now (0 at the target; the gate's when aiming at the gate, which
+    is held fixed over the sample: dZEM/dt = v_aim - ZEV)."""
     m, m2 = mass
     T, T2, T3, T4 = times
     # inverse_saturation at y: g and G
@@ -105,14 +113,14 @@ def _axis_terms(
     sign = 1.0 if y > 0.0 else (-1.0 if y < 0.0 else y * 0.0)  # np.sign
     g_y = sign * (atanh_ac + slope_c * excess)
     G_y = ac * atanh_ac + 0.5 * log1m_ac2 + atanh_ac * excess + 0.5 * slope_c * (excess * excess)
-    q = zem - T * zev  # = r* - r + g T^2/2, independent of v
+    q = zem - T * zev  # = r_aim - r - v_aim T + g T^2/2, independent of v
     q2 = q**2
     scale = R * F**2 / (2.0 * m2)
     dpsi_dy = scale * T * g_y
     dpsi_dy_m_F = dpsi_dy * (m / F)
     psi_a = scale * T * G_y
     # partial time derivative of the demand a_zz = 6 ZEM/T^2 - 2 ZEV/T
-    d_demand_dt = 12.0 * zem / T3 - 8.0 * zev / T2 - 2.0 * g_axis / T
+    d_demand_dt = 12.0 * zem / T3 - 8.0 * zev / T2 - 2.0 * g_axis / T + 6.0 * v_aim / T2
     dpsi_a_dt = -scale * G_y + dpsi_dy_m_F * d_demand_dt
     k, dk_dt = gain
     if k != 1.0 or dk_dt != 0.0:
@@ -128,7 +136,7 @@ def _axis_terms(
         dpsi_dy_m_F * (-4.0 / T),
         -6.0 * R * q / T3,
         dpsi_a_dt,
-        3.0 * R * (-2.0 * q * g_axis * T / T3 + 3.0 * q2 / T4),
+        3.0 * R * (-2.0 * q * g_axis * T / T3 + 3.0 * q2 / T4 + 2.0 * q * v_aim / T3),
     )
 
 
@@ -144,18 +152,33 @@ def scheduled_gain(t_go: float, schedule: tuple[float, float, float]) -> tuple[f
     return 1.0 + slope * (t_go - t_lo), -slope
 
 
+Errors = tuple[float, float, float, float]
+"""Zero-effort errors (ZEM_x, ZEM_z, ZEV_x, ZEV_z) to what the critic aims at."""
+
+
+def _aim(
+    observation: Observation, problem: GuidanceProblem, t_go_s: float, gate: BrakingGate | None
+) -> tuple[float, Errors, tuple[float, float]]:
+    """What the demand aims at: (horizon T, zero-effort errors, velocity aimed at). The target
+    at tf, or the braking gate at its time (``service.guidance.braking_gate``)."""
+    if gate is None:
+        return t_go_s, zero_effort_components(observation, problem, t_go_s), (0.0, 0.0)
+    return gate.t_go_s, gate_errors(observation, problem, gate), (gate.vx_m_s, gate.vz_m_s)
+
+
 def _regressor_inputs(
+    errors: Errors,
     observation: Observation,
     problem: GuidanceProblem,
     T: float,
     y_c: float,
     k: float = 1.0,
-) -> tuple[tuple[float, float, float, float], tuple[float, float, float, float], float, float]:
-    """(ZEM_x, ZEM_z, ZEV_x, ZEV_z), (y_x, y_z, ac_x, ac_z), T^2, m^2 with y_i = m a_i / F_i,max
-    and ac_i = min(|y_i|, y_c). The demand is a = k a_zz + (k - 1) g: a_zz = 6 ZEM/T^2 - 2 ZEV/T
+) -> tuple[Errors, tuple[float, float, float, float], float, float]:
+    """``errors``, (y_x, y_z, ac_x, ac_z), T^2, m^2 with y_i = m a_i / F_i,max and
+    ac_i = min(|y_i|, y_c). The demand is a = k a_zz + (k - 1) g: a_zz = 6 ZEM/T^2 - 2 ZEV/T
     is the energy-optimal demand (gravity folded in), and a gain k > 1 scales its correction
     of the zero-effort errors but not the part that carries gravity."""
-    zem_x, zem_z, zev_x, zev_z = zero_effort_components(observation, problem, T)
+    zem_x, zem_z, zev_x, zev_z = errors
     m, T2 = observation.mass_kg, T**2
     ax = 6.0 * zem_x / T2 - 2.0 * zev_x / T
     az = 6.0 * zem_z / T2 - 2.0 * zev_z / T
@@ -180,9 +203,10 @@ def _regressor_axes(
     atanh_ac: Sequence[float],
     log1m_ac2: Sequence[float],
     gain: tuple[float, float] = (1.0, 0.0),
+    v_aim: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[AxisTerms, AxisTerms]:
     """Both axes of the regressor from ``_regressor_inputs`` (made with gain k) and
-    atanh/ln(1 - .^2) of ac; ``gain`` = (k, dk/dt)."""
+    atanh/ln(1 - .^2) of ac; ``gain`` = (k, dk/dt), ``v_aim`` the velocity aimed at."""
     zem_x, zem_z, zev_x, zev_z = errors
     yx, yz, acx, acz = ratios
     slope_c = 1.0 / (1.0 - y_c**2)
@@ -193,8 +217,12 @@ def _regressor_axes(
     ax, az = atanh_ac[0], atanh_ac[1]
     lx, lz = log1m_ac2[0], log1m_ac2[1]
     return (
-        _axis_terms(zem_x, zev_x, 0.0, fx, Rx, yx, acx, ax, lx, slope_c, mass, times, gain),
-        _axis_terms(zem_z, zev_z, gz, fz, Rz, yz, acz, az, lz, slope_c, mass, times, gain),
+        _axis_terms(
+            zem_x, zev_x, 0.0, fx, Rx, yx, acx, ax, lx, slope_c, mass, times, gain, v_aim[0]
+        ),
+        _axis_terms(
+            zem_z, zev_z, gz, fz, Rz, yz, acz, az, lz, slope_c, mass, times, gain, v_aim[1]
+        ),
     )
 
 
@@ -213,16 +241,19 @@ def critic_regressor(
     r_weights: Array,
     y_c: float,
     schedule: tuple[float, float, float] = (1.0, 0.0, 0.0),
+    gate: BrakingGate | None = None,
 ) -> tuple[Array, Array, Array]:
     """psi (4,), dpsi/dx (4x4) and dpsi/dt (4,) for x = [rx, rz, vx, vz], mass held fixed;
-    ``schedule`` is the demand's gain schedule (:func:`scheduled_gain`)."""
+    ``schedule`` is the demand's gain schedule (:func:`scheduled_gain`); with ``gate`` the
+    demand aims at that braking gate (held fixed) instead of the target."""
     gain = scheduled_gain(t_go_s, schedule)
-    errors, ratios, T2, m2 = _regressor_inputs(observation, problem, t_go_s, y_c, gain[0])
+    T, aimed, v_aim = _aim(observation, problem, t_go_s, gate)
+    errors, ratios, T2, m2 = _regressor_inputs(aimed, observation, problem, T, y_c, gain[0])
     atanh_ac, log1m_ac2 = atanh_log1m_sq(ratios[2:])
     x, z = _regressor_axes(
         observation,
         problem,
-        t_go_s,
+        T,
         (float(r_weights[0]), float(r_weights[1])),
         y_c,
         errors,
@@ -232,6 +263,7 @@ def critic_regressor(
         atanh_ac,
         log1m_ac2,
         gain,
+        v_aim,
     )
     psi = np.array([x[0], x[1], z[0], z[1]])
     return psi, _jacobian(x, z), np.array([x[5], x[6], z[5], z[6]])
@@ -243,6 +275,7 @@ class CriticState:
     previous: Observation | None
     last_force_n: Array
     previous_regressor: tuple[Array, Array] | None = None  # (dpsi/dx, dpsi/dt) at ``previous``
+    braking: bool = False  # the final burn has begun: the demand aims at the target from now on
 
 
 @dataclass(frozen=True)
@@ -253,9 +286,12 @@ class Critic:
     projected onto the trust region [0.98, 1.1] (docs/critic.md says why it is narrow);
     y_c = 0.999; the paper's barrier (10) with sigma1 = sigma2 = 1;
     w in Xi is gravity plus the disturbance estimated from velocity samples and own commands;
-    the demand's gain schedule (k0, T_lo, T_hi) = (4, 10 s, 25 s): the zero-effort errors are
-    corrected four times harder until 25 s to go, the energy-optimal demand from 10 s to go
-    (``scheduled_gain``; (1, 0, 0) is the unscheduled critic).
+    the demand aims at the braking gate for a final burn at ``braking_gate`` = 0.65 of F_z,max
+    (``service.guidance.braking_gate``) until the gate is ``gate_switch_s`` = 1 s away, then at
+    the target to the end. ``braking_gate = None`` aims at the target throughout, optionally
+    with the demand's gain schedule (k0, T_lo, T_hi), e.g. (4, 10 s, 25 s): the zero-effort
+    errors corrected four times harder until 25 s to go, the energy-optimal demand from 10 s
+    to go (``scheduled_gain``; (1, 0, 0) is no schedule). The two are alternatives.
 
     The per-sample arithmetic is on plain floats (two axes, four weights); numpy does the
     transcendentals, the matrix products and the eigen-decomposition, so the results are
@@ -275,9 +311,18 @@ class Critic:
     w_source: Literal["estimated", "gravity"] = "estimated"
     barrier_floor_m: float = 1e-3
     t_go_floor_s: float = 0.05
-    gain_schedule: tuple[float, float, float] = (4.0, 10.0, 25.0)
+    gain_schedule: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    braking_gate: float | None = 0.65
+    gate_switch_s: float = 1.0
 
     def __post_init__(self) -> None:
+        if self.braking_gate is not None:
+            if not 0.0 < self.braking_gate <= 1.0:
+                raise ValueError(f"braking_gate must be in (0, 1], got {self.braking_gate}")
+            if self.gain_schedule[0] != 1.0:
+                raise ValueError("braking_gate and gain_schedule are alternatives: set one")
+        if not self.gate_switch_s >= 0.0:
+            raise ValueError(f"gate_switch_s must be >= 0, got {self.gate_switch_s}")
         k0, t_lo, t_hi = self.gain_schedule
         if not k0 >= 1.0:
             raise ValueError(f"gain_schedule k0 must be >= 1, got {k0}")
@@ -331,18 +376,36 @@ class Critic:
         )
         return adaptive, float(state.adaptive.weights @ xi) + theta
 
+    def gate_for(
+        self, state: CriticState, observation: Observation, problem: GuidanceProblem, t_go: float
+    ) -> BrakingGate | None:
+        """The braking gate the demand aims at now; None once the aim is the target (no gate
+        set, the final burn begun, the gate less than ``gate_switch_s`` away, or no coast left)."""
+        if self.braking_gate is None or state.braking:
+            return None
+        gate = braking_gate(observation, problem, t_go, self.braking_gate)
+        if gate is None or gate.t_go_s < self.gate_switch_s:
+            return None
+        return gate
+
     def step(
         self, state: CriticState, observation: Observation, problem: GuidanceProblem
     ) -> tuple[CriticState, Array, StepInfo]:
-        T = time_to_go_s(problem, observation.t_s, self.t_go_floor_s)
-        gain = scheduled_gain(T, self.gain_schedule)
-        errors, ratios, T2, m2 = _regressor_inputs(observation, problem, T, self.y_c, gain[0])
+        t_go = time_to_go_s(problem, observation.t_s, self.t_go_floor_s)
+        gate = self.gate_for(state, observation, problem, t_go)
+        gated = self.braking_gate is not None
+        braking = gated and gate is None
+        gain = scheduled_gain(t_go, self.gain_schedule)
+        T, aimed, v_aim = _aim(observation, problem, t_go, gate)
+        errors, ratios, T2, m2 = _regressor_inputs(
+            aimed, observation, problem, T, self.y_c, gain[0]
+        )
         acx, acz = ratios[2], ratios[3]
         d_hat = disturbance_components(state.previous, observation, state.last_force_n, problem)
         fx_max, fz_max = problem.fx_max_n, problem.fz_max_n
         residual: float | None = None
         previous, regressor = state.previous, state.previous_regressor
-        if previous is None or regressor is None:
+        if previous is None or regressor is None or (gated and not state.braking):
             adaptive = state.adaptive
             atanh_v, log1m_v2 = atanh_log1m_sq((acx, acz))
         else:
@@ -364,7 +427,7 @@ class Critic:
             )
         x, z = _regressor_axes(
             observation, problem, T, self.r_weights, self.y_c, errors, ratios, T2, m2,
-            atanh_v, log1m_v2, gain,
+            atanh_v, log1m_v2, gain, v_aim,
         )  # fmt: skip
         # eq. (23) on dV/dv = m^2 W^T dpsi/dv: only the saturation rows depend on v
         w_xa, _, w_za, _ = adaptive.weights.tolist()
@@ -380,4 +443,4 @@ class Critic:
         force = np.array([ux, uz])
         here = (_jacobian(x, z), np.array([x[5], x[6], z[5], z[6]]))
         info = StepInfo(adaptive.weights.copy(), residual, np.array(d_hat))
-        return CriticState(adaptive, observation, force, here), force, info
+        return CriticState(adaptive, observation, force, here, braking), force, info

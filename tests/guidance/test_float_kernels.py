@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 
 from pdg.closed_loop import guidance_problem, ic_rng, observation_of
 from service.guidance.adaptive import AdaptiveState, adapt
+from service.guidance.braking_gate import BrakingGate
 from service.guidance.cone_filter import (
     ConeFilter,
     CriticCone,
@@ -122,13 +123,20 @@ def ref_regressor(
     r_weights: np.ndarray,
     y_c: float,
     schedule: tuple[float, float, float] = (1.0, 0.0, 0.0),
+    gate: BrakingGate | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    zem, zev = zero_effort_errors(obs, PROBLEM, t_go_s)
-    g_vec, m, fmax, T = PROBLEM.gravity_vector_m_s2, obs.mass_kg, PROBLEM.thrust_max_n, t_go_s
-    k, dk = ref_gain(T, schedule)
+    g_vec, m, fmax = PROBLEM.gravity_vector_m_s2, obs.mass_kg, PROBLEM.thrust_max_n
+    if gate is None:
+        T, v_aim = t_go_s, np.zeros(2)
+        zem, zev = zero_effort_errors(obs, PROBLEM, T)
+    else:
+        T, v_aim = gate.t_go_s, np.array([gate.vx_m_s, gate.vz_m_s])
+        zem = np.array([gate.x_m, gate.z_m]) - (obs.r_m + obs.v_m_s * T + 0.5 * g_vec * T**2)
+        zev = v_aim - (obs.v_m_s + g_vec * T)
+    k, dk = ref_gain(t_go_s, schedule)
     a_zz = 6.0 * zem / T**2 - 2.0 * zev / T
     demand = a_zz if k == 1.0 else k * a_zz + (k - 1.0) * g_vec
-    d_demand_dt = 12.0 * zem / T**3 - 8.0 * zev / T**2 - 2.0 * g_vec / T
+    d_demand_dt = 12.0 * zem / T**3 - 8.0 * zev / T**2 - 2.0 * g_vec / T + 6.0 * v_aim / T**2
     g, G, _ = inverse_saturation(m * demand / fmax, y_c)
     q = zem - T * zev
     psi, jac, dpsi_dt = np.zeros(4), np.zeros((4, 4)), np.zeros(4)
@@ -147,7 +155,15 @@ def ref_regressor(
             psi[a] = psi[a] / k
         psi[h] = 3.0 * R * q[i] ** 2 / T**3
         jac[h, i] = -6.0 * R * q[i] / T**3
-        dpsi_dt[h] = 3.0 * R * (-2.0 * q[i] * g_vec[i] * T / T**3 + 3.0 * q[i] ** 2 / T**4)
+        dpsi_dt[h] = (
+            3.0
+            * R
+            * (
+                -2.0 * q[i] * g_vec[i] * T / T**3
+                + 3.0 * q[i] ** 2 / T**4
+                + 2.0 * q[i] * v_aim[i] / T**3
+            )
+        )
     return psi, jac, dpsi_dt
 
 
@@ -211,7 +227,10 @@ class RefCritic(Critic):
         R = np.array(self.r_weights)
         d_hat = ref_disturbance(state.previous, observation, state.last_force_n)
         adaptive, residual, previous = state.adaptive, None, state.previous
-        if previous is not None and state.previous_regressor is not None:
+        t_go = time_to_go_s(problem, observation.t_s, self.t_go_floor_s)
+        gate = self.gate_for(state, observation, problem, t_go)
+        learning = self.braking_gate is None or state.braking  # the aim is fixed
+        if previous is not None and state.previous_regressor is not None and learning:
             jac, dpsi_dt = state.previous_regressor
             m = previous.mass_kg
             w = problem.gravity_vector_m_s2 + (d_hat if self.w_source == "estimated" else 0.0)
@@ -231,12 +250,12 @@ class RefCritic(Critic):
             weights = np.clip(stepped.weights, self.w_min, self.w_max)
             adaptive = AdaptiveState(stepped.eta1, stepped.eta2, weights)
             residual = float(state.adaptive.weights @ xi + theta)
-        t_go = time_to_go_s(problem, observation.t_s, self.t_go_floor_s)
-        _, jac, dpsi_dt = ref_regressor(observation, t_go, R, self.y_c, self.gain_schedule)
+        _, jac, dpsi_dt = ref_regressor(observation, t_go, R, self.y_c, self.gain_schedule, gate)
         m = observation.mass_kg
         force, _ = ref_control(m**2 * (jac[:, 2:].T @ adaptive.weights), m, R)
         info = StepInfo(adaptive.weights.copy(), residual, d_hat)
-        return CriticState(adaptive, observation, force, (jac, dpsi_dt)), force, info
+        braking = self.braking_gate is not None and gate is None
+        return CriticState(adaptive, observation, force, (jac, dpsi_dt), braking), force, info
 
 
 @dataclass(frozen=True)
@@ -366,6 +385,17 @@ def observations(draw: st.DrawFn) -> Observation:
     return Observation(draw(st.floats(0.0, PROBLEM.tf_s)), r, v, draw(st.floats(DRY, WET)))
 
 
+gates = st.builds(
+    BrakingGate,
+    st.floats(0.05, PROBLEM.tf_s),
+    st.floats(0.05, PROBLEM.tf_s),
+    component,
+    st.floats(0.0, 3e3),
+    st.floats(-300.0, 300.0),
+    st.floats(-300.0, 0.0),
+)
+
+
 @settings(max_examples=300, deadline=None)
 @given(
     obs=observations(),
@@ -374,6 +404,7 @@ def observations(draw: st.DrawFn) -> Observation:
     rx=st.floats(0.05, 5.0),
     rz=st.floats(0.05, 5.0),
     schedule=st.sampled_from([(1.0, 0.0, 0.0), (4.0, 5.0, 15.0), (2.5, 3.0, 30.0)]),
+    gate=st.none() | gates,
 )
 def test_critic_regressor_is_bit_identical(
     obs: Observation,
@@ -382,11 +413,12 @@ def test_critic_regressor_is_bit_identical(
     rx: float,
     rz: float,
     schedule: tuple[float, float, float],
+    gate: BrakingGate | None,
 ) -> None:
     R = np.array([rx, rz])
     for got, expected in zip(
-        critic_regressor(obs, PROBLEM, t_go, R, y_c, schedule),
-        ref_regressor(obs, t_go, R, y_c, schedule),
+        critic_regressor(obs, PROBLEM, t_go, R, y_c, schedule, gate),
+        ref_regressor(obs, t_go, R, y_c, schedule, gate),
         strict=True,
     ):
         np.testing.assert_array_equal(got, expected)
@@ -480,14 +512,26 @@ def test_cone_filter_is_bit_identical(
 # ---------------------------------------------------------------------------------------------
 
 
+SCHEDULED = {"braking_gate": None, "gain_schedule": (4.0, 10.0, 25.0)}
+"""The critic aiming at the target throughout, with a gain schedule."""
+
+
 @pytest.mark.parametrize(("case_id", "ic"), [(1, 0), (1, 19), (3, 5)])
 @pytest.mark.parametrize("cone", [False, True])
-def test_laws_fly_bit_identically(case_id: int, ic: int, cone: bool) -> None:
+@pytest.mark.parametrize("params", [{}, SCHEDULED], ids=["gate", "scheduled"])
+def test_laws_fly_bit_identically(
+    case_id: int, ic: int, cone: bool, params: dict[str, Any]
+) -> None:
     """The reference law flies a real descent (filter phases included); the law under test is
     stepped on the same observations from its own state and must agree to the last bit, in
     commands, weights, residuals, estimates and the filter's diagnostics."""
     case = SCENARIO.case(case_id)
-    law, ref = (CriticCone(), RefCriticCone()) if cone else (Critic(), RefCritic())
+    critic, ref_critic = Critic(**params), RefCritic(**params)
+    law, ref = (
+        (CriticCone(inner=critic), RefCriticCone(inner=ref_critic))
+        if cone
+        else (critic, ref_critic)
+    )
     lander = Lander(
         SCENARIO.vehicle,
         SCENARIO.mission,

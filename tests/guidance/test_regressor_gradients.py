@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from pdg.closed_loop import guidance_problem
+from service.guidance.braking_gate import BrakingGate
 from service.guidance.critic import critic_regressor, inverse_saturation
 from service.guidance.paper_critic import paper_regressor
 from service.guidance.problem import GuidanceProblem, Observation
@@ -143,11 +146,25 @@ def test_critic_states_cover_both_sides_of_the_knee(problem: GuidanceProblem) ->
                 assert y[axis] >= 1.05, (x, t_go, y)
 
 
-SCHEDULES = [(1.0, 0.0, 0.0), (2.5, 5.0, 15.0)]
-"""No gain schedule, and one whose ramp (t_go 5-15 s) holds three of CRITIC_STATES."""
+Aim = tuple[tuple[float, float, float], float | None]
+AIMS: list[Aim] = [((1.0, 0.0, 0.0), None), ((2.5, 5.0, 15.0), None), ((1.0, 0.0, 0.0), 0.6)]
+"""(gain schedule, gate time as a fraction of t_go): no schedule; one whose ramp (t_go 5-15 s)
+holds three of CRITIC_STATES; and aiming at a braking gate (a fixed one, moving velocity
+included) 0.6 t_go ahead."""
 
 
-@pytest.mark.parametrize("schedule", SCHEDULES, ids=["k1", "k2.5"])
+def _gate(t_go: float, fraction: float | None) -> BrakingGate | None:
+    if fraction is None:
+        return None
+    return BrakingGate(fraction * t_go, (1.0 - fraction) * t_go, 40.0, 350.0, -12.0, -30.0)
+
+
+def _ahead(gate: BrakingGate | None, h: float) -> BrakingGate | None:
+    """The same (fixed) gate seen ``h`` seconds later."""
+    return None if gate is None else replace(gate, t_go_s=gate.t_go_s - h)
+
+
+@pytest.mark.parametrize("aim", AIMS, ids=["k1", "k2.5", "gate"])
 @pytest.mark.parametrize(("x", "t_go", "mass", "regime"), CRITIC_STATES)
 def test_critic_jacobian_matches_finite_differences(
     problem: GuidanceProblem,
@@ -155,14 +172,17 @@ def test_critic_jacobian_matches_finite_differences(
     t_go: float,
     mass: float,
     regime: tuple[str, str],
-    schedule: tuple[float, float, float],
+    aim: Aim,
 ) -> None:
     x0 = np.array(x)
     t_s = problem.tf_s - t_go
-    _, jac, _ = critic_regressor(_obs(x0, t_s, mass), problem, t_go, R_WEIGHTS, Y_C, schedule)
+    schedule, gate = aim[0], _gate(t_go, aim[1])
+    _, jac, _ = critic_regressor(_obs(x0, t_s, mass), problem, t_go, R_WEIGHTS, Y_C, schedule, gate)
 
     def psi(z: np.ndarray) -> np.ndarray:
-        return critic_regressor(_obs(z, t_s, mass), problem, t_go, R_WEIGHTS, Y_C, schedule)[0]
+        return critic_regressor(_obs(z, t_s, mass), problem, t_go, R_WEIGHTS, Y_C, schedule, gate)[
+            0
+        ]
 
     steps = 1e-6 * np.maximum(1.0, np.abs(x0))
     fd = central_jacobian(psi, x0, steps)
@@ -170,7 +190,7 @@ def test_critic_jacobian_matches_finite_differences(
     assert_rows_close(fd, jac, rtol=1e-6)
 
 
-@pytest.mark.parametrize("schedule", SCHEDULES, ids=["k1", "k2.5"])
+@pytest.mark.parametrize("aim", AIMS, ids=["k1", "k2.5", "gate"])
 @pytest.mark.parametrize(("x", "t_go", "mass", "regime"), CRITIC_STATES)
 def test_critic_time_derivative_matches_finite_differences(
     problem: GuidanceProblem,
@@ -178,20 +198,22 @@ def test_critic_time_derivative_matches_finite_differences(
     t_go: float,
     mass: float,
     regime: tuple[str, str],
-    schedule: tuple[float, float, float],
+    aim: Aim,
 ) -> None:
-    """Moving t by +h moves t_go by -h; the stamp t_s moves with it."""
+    """Moving t by +h moves t_go (and the time to a fixed gate) by -h; the stamp t_s moves
+    with it."""
     x0 = np.array(x)
     t_s = problem.tf_s - t_go
     obs = _obs(x0, t_s, mass)
-    _, _, dpsi_dt = critic_regressor(obs, problem, t_go, R_WEIGHTS, Y_C, schedule)
+    schedule, gate = aim[0], _gate(t_go, aim[1])
+    _, _, dpsi_dt = critic_regressor(obs, problem, t_go, R_WEIGHTS, Y_C, schedule, gate)
     h = 1e-6 * max(1.0, t_go)
-    ahead = critic_regressor(_obs(x0, t_s + h, mass), problem, t_go - h, R_WEIGHTS, Y_C, schedule)[
-        0
-    ]
-    behind = critic_regressor(_obs(x0, t_s - h, mass), problem, t_go + h, R_WEIGHTS, Y_C, schedule)[
-        0
-    ]
+    ahead = critic_regressor(
+        _obs(x0, t_s + h, mass), problem, t_go - h, R_WEIGHTS, Y_C, schedule, _ahead(gate, h)
+    )[0]
+    behind = critic_regressor(
+        _obs(x0, t_s - h, mass), problem, t_go + h, R_WEIGHTS, Y_C, schedule, _ahead(gate, -h)
+    )[0]
     fd = (ahead - behind) / (2.0 * h)
     assert_rows_close(fd[:, None], dpsi_dt[:, None], rtol=1e-6)
 
