@@ -26,11 +26,11 @@ lists every deviation from the paper. In short, per axis i in (x, z):
   at tf, reached by a coast, re-solved from every state and held fixed over the sample. The
   lander burns early, coasts and brakes on both axes together, as the fuel-optimal descent
   does; 1 s before the gate the aim switches (latched) to the target. The weights adapt only
-  from then on, while the aim is fixed. Worst fuel ratio behind the filter: 1.141 aiming at the
-  target throughout, 1.033 at the gate (docs/critic.md items 6 and 7).
+  from then on, while the aim is fixed. Worst fuel ratio behind the filter: 1.140 aiming at the
+  target throughout, 1.032 at the gate (docs/critic.md items 6 and 7).
 * The alternative to the gate: a scheduled gain, a = k(T) a_zz + (k(T) - 1) g, which corrects the
   zero-effort errors early while gravity is carried as it is; psi_a becomes psi_a(y)/k, which
-  keeps eq. (23) returning F tanh(W g(y)). Worst fuel ratio 1.064 with (4, 10 s, 25 s).
+  keeps eq. (23) returning F tanh(W g(y)). Worst fuel ratio 1.063 with (4, 10 s, 25 s).
 """
 
 from __future__ import annotations
@@ -291,7 +291,10 @@ class Critic:
     the target to the end. ``braking_gate = None`` aims at the target throughout, optionally
     with the demand's gain schedule (k0, T_lo, T_hi), e.g. (4, 10 s, 25 s): the zero-effort
     errors corrected four times harder until 25 s to go, the energy-optimal demand from 10 s
-    to go (``scheduled_gain``; (1, 0, 0) is no schedule). The two are alternatives.
+    to go (``scheduled_gain``; (1, 0, 0) is no schedule). The two are alternatives. The time
+    to go is floored at ``t_go_floor_s`` = 0.3 s: the last three samples are flown with the
+    gains 6/T^2, 2/T of T = 0.3 s, which a command arriving a sample late does not turn into an
+    over-correction (docs/critic.md item 8).
 
     The per-sample arithmetic is on plain floats (two axes, four weights); numpy does the
     transcendentals, the matrix products and the eigen-decomposition, so the results are
@@ -310,7 +313,7 @@ class Critic:
     integrator: WeightIntegrator = "implicit-euler"
     w_source: Literal["estimated", "gravity"] = "estimated"
     barrier_floor_m: float = 1e-3
-    t_go_floor_s: float = 0.05
+    t_go_floor_s: float = 0.3
     gain_schedule: tuple[float, float, float] = (1.0, 0.0, 0.0)
     braking_gate: float | None = 0.65
     gate_switch_s: float = 1.0
