@@ -173,11 +173,12 @@ def _regressor_inputs(
     T: float,
     y_c: float,
     k: float = 1.0,
-) -> tuple[Errors, tuple[float, float, float, float], float, float]:
-    """``errors``, (y_x, y_z, ac_x, ac_z), T^2, m^2 with y_i = m a_i / F_i,max and
-    ac_i = min(|y_i|, y_c). The demand is a = k a_zz + (k - 1) g: a_zz = 6 ZEM/T^2 - 2 ZEV/T
-    is the energy-optimal demand (gravity folded in), and a gain k > 1 scales its correction
-    of the zero-effort errors but not the part that carries gravity."""
+) -> tuple[tuple[float, float, float, float], float, float]:
+    """(y_x, y_z, ac_x, ac_z), T^2, m^2 for the zero-effort ``errors``, with
+    y_i = m a_i / F_i,max and ac_i = min(|y_i|, y_c). The demand is a = k a_zz + (k - 1) g:
+    a_zz = 6 ZEM/T^2 - 2 ZEV/T is the energy-optimal demand (gravity folded in), and a gain
+    k > 1 scales its correction of the zero-effort errors but not the part that carries
+    gravity."""
     zem_x, zem_z, zev_x, zev_z = errors
     m, T2 = observation.mass_kg, T**2
     ax = 6.0 * zem_x / T2 - 2.0 * zev_x / T
@@ -187,7 +188,7 @@ def _regressor_inputs(
     yx = m * ax / problem.fx_max_n
     yz = m * az / problem.fz_max_n
     # np.minimum: a NaN stays NaN
-    return (zem_x, zem_z, zev_x, zev_z), (yx, yz, min(abs(yx), y_c), min(abs(yz), y_c)), T2, m**2
+    return (yx, yz, min(abs(yx), y_c), min(abs(yz), y_c)), T2, m**2
 
 
 def _regressor_axes(
@@ -247,8 +248,8 @@ def critic_regressor(
     ``schedule`` is the demand's gain schedule (:func:`scheduled_gain`); with ``gate`` the
     demand aims at that braking gate (held fixed) instead of the target."""
     gain = scheduled_gain(t_go_s, schedule)
-    T, aimed, v_aim = _aim(observation, problem, t_go_s, gate)
-    errors, ratios, T2, m2 = _regressor_inputs(aimed, observation, problem, T, y_c, gain[0])
+    T, errors, v_aim = _aim(observation, problem, t_go_s, gate)
+    ratios, T2, m2 = _regressor_inputs(errors, observation, problem, T, y_c, gain[0])
     atanh_ac, log1m_ac2 = atanh_log1m_sq(ratios[2:])
     x, z = _regressor_axes(
         observation,
@@ -399,10 +400,8 @@ class Critic:
         gated = self.braking_gate is not None
         braking = gated and gate is None
         gain = scheduled_gain(t_go, self.gain_schedule)
-        T, aimed, v_aim = _aim(observation, problem, t_go, gate)
-        errors, ratios, T2, m2 = _regressor_inputs(
-            aimed, observation, problem, T, self.y_c, gain[0]
-        )
+        T, errors, v_aim = _aim(observation, problem, t_go, gate)
+        ratios, T2, m2 = _regressor_inputs(errors, observation, problem, T, self.y_c, gain[0])
         acx, acz = ratios[2], ratios[3]
         d_hat = disturbance_components(state.previous, observation, state.last_force_n, problem)
         fx_max, fz_max = problem.fx_max_n, problem.fz_max_n
