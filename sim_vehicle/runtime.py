@@ -42,6 +42,7 @@ from protocol.messages import (
     VehicleState,
 )
 from service.guidance.cone_filter import ZemZevCone
+from service.guidance.zemzev import ZemZev
 from service.guidance.problem import Observation
 from sim_vehicle.failsafe import FailsafeConfig, Mode, select_mode
 from sim_vehicle.lander import Lander
@@ -56,6 +57,12 @@ STOP_POLL_S = 0.1
 
 MAV_SEVERITY_WARNING = 4
 MAV_SEVERITY_INFO = 6
+FALLBACK_T_GO_FLOOR_S = 0.3
+"""The onboard fallback's time to go is floored here, as the default critic's is: near
+touchdown the failsafe engages for single samples, and with the 0.05 s floor of plain ZEM/ZEV a
+fallback engaged at t_go = 0.1 s commanded a downward thrust (-140 kN) that left a lander at
+1.2 m/s (measured, ``pdg demo --mode realtime --speed 10``). With this floor the fallback and
+the critic command the same thrust there: both reduce to floored ZEM/ZEV."""
 
 
 @dataclass(frozen=True)
@@ -119,7 +126,7 @@ class VehicleRuntime:
         self._after_sample = after_sample
         self.lander = Lander(scenario.vehicle, scenario.mission, scenario.disturbance, initial, rng)
         self.announcement = announcement_of(scenario.vehicle, scenario.mission)
-        self._fallback = ZemZevCone()
+        self._fallback = fallback_law()
         self._fallback_state: Any = None
         self._fallback_cache: tuple[int, np.ndarray] | None = None
         self._problem = problem_of(self.announcement)
@@ -446,6 +453,11 @@ class VehicleRuntime:
         if self.lander.step_index > 0:
             record.update(self.lander.outcome().as_dict())
         return record
+
+
+def fallback_law() -> ZemZevCone:
+    """The onboard fallback: ZEM/ZEV behind the glide-slope filter, t_go floored."""
+    return ZemZevCone(inner=ZemZev(t_go_floor_s=FALLBACK_T_GO_FLOOR_S))
 
 
 def _observation(sample: NavSample) -> Observation:

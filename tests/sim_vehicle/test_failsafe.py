@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
+from protocol.announcement import announcement_of, problem_of
+from service.guidance.cone_filter import ZemZevCone
+from service.guidance.problem import Observation
 from sim_vehicle.failsafe import FailsafeConfig, Mode, select_mode
+from sim_vehicle.runtime import fallback_law
+from sim_vehicle.scenario import load_scenario
 
 DT = 0.1
 
@@ -36,3 +42,28 @@ def test_bad_failsafe_settings_are_refused() -> None:
         FailsafeConfig(hold_s=-1.0)
     with pytest.raises(ValueError, match="hold_tgo_fraction"):
         FailsafeConfig(hold_tgo_fraction=float("nan"))
+
+
+@pytest.mark.timeout(20)
+def test_fallback_engaged_one_sample_before_touchdown_still_thrusts_up() -> None:
+    """A state recorded at speed 10 (case 1, IC 14, t = 49.9 s) where the failsafe engaged the
+    fallback for the last sample: with plain ZEM/ZEV's 0.05 s floor the filtered fallback
+    thrust down and sideways (the lander touched down at 1.2 m/s); floored like the critic it
+    brakes, as the critic would."""
+    scenario = load_scenario()
+    problem = problem_of(announcement_of(scenario.vehicle, scenario.mission))
+    obs = Observation(
+        49.900000000000006,
+        np.array([0.008614448732908876, 0.5170536784316168]),
+        np.array([-0.19038450128621873, -0.06748465016498201]),
+        50880.83685921876,
+    )
+
+    def first_command(law: ZemZevCone) -> np.ndarray:
+        return law.step(law.reset(problem, obs), obs, problem)[1]
+
+    unfloored = first_command(ZemZevCone())
+    assert unfloored[1] < 0.0  # the defect this guards against
+    fx, fz = first_command(fallback_law())
+    assert 0.0 < fz <= problem.fz_max_n
+    assert 0.0 < fx < 0.1 * problem.fx_max_n  # a gentle push against the drift (vx < 0)
