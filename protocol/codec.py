@@ -23,6 +23,7 @@ A :class:`Codec` is not thread-safe: use one per thread, or lock around it.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from collections import OrderedDict
@@ -49,7 +50,7 @@ from protocol.messages import (
     StatusText,
     VehicleState,
 )
-from protocol.signing import SIGNATURE_BLOCK_LEN, SignatureChecker, Signing
+from protocol.signing import SIGNATURE_BLOCK_LEN, SignatureChecker, Signing, signature_of
 
 MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD
@@ -349,7 +350,7 @@ class Codec:
         _check_target("target_component", target_component)
         m = self._mav
         if isinstance(message, VehicleState):
-            return [self.encode_position(message), self._pack(self._mass_msg(message))]
+            return [self.encode_position(message), self._mass_frame(message)]
         if isinstance(message, Announcement):
             return [
                 self._pack(
@@ -373,7 +374,7 @@ class Codec:
                 ),
             ]
         if isinstance(message, Setpoint):
-            return [self._pack(self._setpoint_msg(message, target_system, target_component))]
+            return [self._setpoint_frame(message, target_system, target_component)]
         if isinstance(message, Heartbeat):
             if message.is_guidance:
                 kind, autopilot = GUIDANCE_MAV_TYPE, GUIDANCE_AUTOPILOT
@@ -420,8 +421,8 @@ class Codec:
         """LOCAL_POSITION_NED alone (the first frame of ``encode(state)``), for ground tools."""
         x, z = _plane("r_m", state.r_m)
         vx, vz = _plane("v_m_s", state.v_m_s)
-        return self._pack(
-            self._mav.local_position_ned_encode(_stamp(state.time_s), x, 0.0, -z, vx, 0.0, -vz)
+        return self._frame(
+            mav.MAVLink_local_position_ned_message, (_stamp(state.time_s), x, 0.0, -z, vx, 0.0, -vz)
         )
 
     def encode_param_value(self, param_id: str, value: float, index: int, count: int) -> bytes:
@@ -458,14 +459,17 @@ class Codec:
             raise EncodeError("bad_fields", f"{name}: {exc}") from None
         return self._pack(message)
 
-    def _mass_msg(self, state: VehicleState) -> Any:
-        return self._mav.pdg_mass_encode(
-            _stamp(state.time_s),
-            _f32("mass_kg", state.mass_kg),
-            _f32("propellant_kg", state.propellant_kg),
+    def _mass_frame(self, state: VehicleState) -> bytes:
+        return self._frame(
+            mav.MAVLink_pdg_mass_message,
+            (
+                _stamp(state.time_s),
+                _f32("mass_kg", state.mass_kg),
+                _f32("propellant_kg", state.propellant_kg),
+            ),
         )
 
-    def _setpoint_msg(self, sp: Setpoint, target_system: int, target_component: int) -> Any:
+    def _setpoint_frame(self, sp: Setpoint, target_system: int, target_component: int) -> bytes:
         fx, fz = _plane("value", sp.value)
         if sp.kind is SetpointKind.FORCE:
             mask = SETPOINT_TYPE_MASK_FORCE
@@ -473,23 +477,26 @@ class Codec:
             mask = SETPOINT_TYPE_MASK_ACCELERATION
         else:
             raise EncodeError("unsupported", f"setpoint kind {sp.kind!r}")
-        return self._mav.set_position_target_local_ned_encode(
-            _stamp(sp.time_s),
-            target_system,
-            target_component,
-            mav.MAV_FRAME_LOCAL_NED,
-            mask,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            fx,
-            0.0,
-            -fz,
-            0.0,
-            0.0,
+        return self._frame(
+            mav.MAVLink_set_position_target_local_ned_message,
+            (
+                _stamp(sp.time_s),
+                target_system,
+                target_component,
+                mav.MAV_FRAME_LOCAL_NED,
+                mask,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                fx,
+                0.0,
+                -fz,
+                0.0,
+                0.0,
+            ),
         )
 
     def _command_msg(self, cmd: CommandRequest, target_system: int, target_component: int) -> Any:
@@ -503,18 +510,58 @@ class Codec:
             params[0] = float(mav.MAVLINK_MSG_ID_PDG_VEHICLE)
         return self._mav.command_long_encode(system, target_component, int(cmd.command), 0, *params)
 
-    def _pack(self, message: Any) -> bytes:
+    def _advance_signing_clock(self) -> None:
         if self.signing is not None:
             # Outgoing timestamps are monotonic: pymavlink adds 1 per signed frame, and the
             # wall clock only ever moves the counter forward.
             self._mav.signing.timestamp = max(
                 self._mav.signing.timestamp, self.signing.timestamp_now()
             )
+
+    def _pack(self, message: Any) -> bytes:
+        self._advance_signing_clock()
         try:
             self._mav.send(message)
         except (struct.error, OverflowError, TypeError, ValueError) as exc:
             raise EncodeError("out_of_range", f"{message.get_type()}: {exc}") from None
         return self._sink.take()
+
+    def _frame(self, msg_type: Any, fields: tuple[Any, ...]) -> bytes:
+        """The frame ``self._mav.send(msg_type(*fields))`` writes (``fields`` in declared
+        order), for the messages of every control sample: the same payload truncation, header,
+        CRC, signature and sequence and timestamp counters, without building pymavlink's
+        message object (a quarter of the cost of a state, measured). Messages without array
+        fields only; tests compare it with :meth:`_pack` byte for byte."""
+        self._advance_signing_clock()
+        m = self._mav
+        try:
+            payload = msg_type.unpacker.pack(*(fields[i] for i in _declared_of_wire(msg_type)))
+        except (struct.error, OverflowError, TypeError, ValueError) as exc:
+            raise EncodeError("out_of_range", f"{msg_type.msgname}: {exc}") from None
+        payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 drops trailing zeros
+        flags = IFLAG_SIGNED if self.signing is not None else 0  # as sign_outgoing
+        msg_id = msg_type.id
+        frame = _HEADER.pack(
+            MAGIC_V2,
+            len(payload),
+            flags,
+            0,
+            m.seq,
+            m.srcSystem,
+            m.srcComponent,
+            msg_id & 0xFFFF,
+            msg_id >> 16,
+        )
+        frame += payload
+        crc = mav.x25crc(frame[1:] + bytes((msg_type.crc_extra,))).crc
+        frame += _CRC.pack(crc)
+        if self.signing is not None:
+            state = m.signing
+            frame += _SIGN_BLOCK.pack(state.link_id, state.timestamp)[:7]
+            frame += signature_of(self.signing.key, frame)
+            state.timestamp += 1
+        m.seq = (m.seq + 1) % 256
+        return frame
 
     # --- decoding -----------------------------------------------------------------------------
 
@@ -657,6 +704,18 @@ class Codec:
         if command is Command.REQUEST_ANNOUNCEMENT and msg.param1 != mav.MAVLINK_MSG_ID_PDG_VEHICLE:
             return None
         return command
+
+
+_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_SIGN_BLOCK = struct.Struct("<BQ")
+
+
+@functools.cache
+def _declared_of_wire(msg_type: Any) -> tuple[int, ...]:
+    """For each wire position of ``msg_type``'s fields, the declared position it holds."""
+    orders = msg_type.orders  # orders[declared] = wire position
+    return tuple(orders.index(wire) for wire in range(len(orders)))
 
 
 _STATE_HALVES = frozenset((mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_PDG_MASS))

@@ -42,8 +42,8 @@ from protocol.messages import (
     VehicleState,
 )
 from service.guidance.cone_filter import ZemZevCone
-from service.guidance.zemzev import ZemZev
 from service.guidance.problem import Observation
+from service.guidance.zemzev import ZemZev
 from sim_vehicle.failsafe import FailsafeConfig, Mode, select_mode
 from sim_vehicle.lander import Lander
 from sim_vehicle.onboard_guard import OnboardGuard

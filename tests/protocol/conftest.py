@@ -1,4 +1,5 @@
-"""Shared helpers for the protocol tests: free loopback ports and domain-message strategies."""
+"""Shared helpers for the protocol tests: free loopback ports, domain-message strategies and
+raw SET_POSITION_TARGET_LOCAL_NED frames."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import socket
 import numpy as np
 from hypothesis import strategies as st
 
+from protocol.codec import Codec
 from protocol.messages import (
     Announcement,
     Command,
@@ -22,6 +24,40 @@ from protocol.messages import (
 )
 
 F32_MAX = float(np.finfo(np.float32).max)
+
+
+def raw_setpoint(
+    codec: Codec,
+    *,
+    time_boot_ms: int,
+    target_system: int,
+    target_component: int,
+    frame: int,
+    mask: int,
+    afx: float,
+    afy: float,
+    afz: float,
+) -> bytes:
+    """SET_POSITION_TARGET_LOCAL_NED through pymavlink's message class, every other field 0."""
+    return codec.encode_raw(
+        "SET_POSITION_TARGET_LOCAL_NED",
+        time_boot_ms=time_boot_ms,
+        target_system=target_system,
+        target_component=target_component,
+        coordinate_frame=frame,
+        type_mask=mask,
+        x=0.0,
+        y=0.0,
+        z=0.0,
+        vx=0.0,
+        vy=0.0,
+        vz=0.0,
+        afx=afx,
+        afy=afy,
+        afz=afz,
+        yaw=0.0,
+        yaw_rate=0.0,
+    )
 
 
 def free_tcp_port() -> int:

@@ -12,6 +12,7 @@ from protocol.dialect.generated import pdg as mav
 from protocol.errors import DecodeError
 from protocol.messages import Heartbeat, Setpoint, StatusText, VehicleState
 from protocol.signing import Signing
+from tests.protocol.conftest import raw_setpoint
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -167,24 +168,16 @@ def test_content_checks() -> None:
     assert decode_or_reason(receiver, inf_mass) == "non_finite"
 
     def setpoint(mask: int, frame: int = 1, afx: float = 1.0, afy: float = 0.0) -> bytes:
-        return receiver.encode_raw(
-            "SET_POSITION_TARGET_LOCAL_NED",
+        return raw_setpoint(
+            receiver,
             time_boot_ms=1,
             target_system=1,
             target_component=1,
-            coordinate_frame=frame,
-            type_mask=mask,
-            x=0.0,
-            y=0.0,
-            z=0.0,
-            vx=0.0,
-            vy=0.0,
-            vz=0.0,
+            frame=frame,
+            mask=mask,
             afx=afx,
             afy=afy,
             afz=-2.0,
-            yaw=0.0,
-            yaw_rate=0.0,
         )
 
     assert isinstance(sender.decode(setpoint(3647)).message, Setpoint)
