@@ -1,7 +1,12 @@
 """Disturbance estimate from what the flight computer has: successive velocities and own commands.
 
 Between two samples, v_k - v_{k-1} = dt (F_{k-1}/m + g + d), so
-d_hat = (v_k - v_{k-1})/dt - F_{k-1}/m_mean - g. It is the mean disturbance over the last sample.
+d_hat = (v_k - v_{k-1})/dt - F_{k-1}/m_mean - g. It is the mean disturbance over the last sample
+when the vehicle flew the command F_{k-1}. Over a real link it sometimes did not: a setpoint that
+arrives late leaves part of the sample flown with the previous one, and the difference shows up
+as an apparent disturbance of dF/m, tens of m/s^2 where the command turns at the cone's edge.
+Fed to the glide-slope filter, such an estimate relaxes the barrier just when it binds. Each
+component is therefore clipped to +-``DISTURBANCE_BOUND_M_S2``.
 """
 
 from __future__ import annotations
@@ -9,6 +14,12 @@ from __future__ import annotations
 import numpy as np
 
 from service.guidance.problem import Array, GuidanceProblem, Observation
+
+DISTURBANCE_BOUND_M_S2 = 2.0
+"""The largest disturbance the estimate reports, per axis [m/s^2]: over twice the largest
+estimated in lockstep flights of the paper's scenario (0.91 m/s^2 over the 60 ICs, seeds 0 and
+1: a 0.5 m/s^2 wave plus N(0, 0.1) noise), which the clip therefore never touches, and above
+the campaign's widest dispersion (a 0.75 m/s^2 wave, sigma 0.15)."""
 
 
 def disturbance_components(
@@ -26,10 +37,15 @@ def disturbance_components(
     vx_prev, vz_prev = previous.v_m_s.tolist()
     fx, fz = last_force_n.tolist()
     # g = (0, -g0): subtracting it adds g0 on the vertical axis
-    return (
-        (vx - vx_prev) / dt - fx / mass,
-        (vz - vz_prev) / dt - fz / mass + problem.gravity_m_s2,
-    )
+    dx = (vx - vx_prev) / dt - fx / mass
+    dz = (vz - vz_prev) / dt - fz / mass + problem.gravity_m_s2
+    bound = DISTURBANCE_BOUND_M_S2
+    return _clip(dx, bound), _clip(dz, bound)
+
+
+def _clip(value: float, bound: float) -> float:
+    """``value`` within +-``bound``; a NaN stays NaN (the laws' own guards handle it)."""
+    return -bound if value < -bound else (bound if value > bound else value)
 
 
 def estimate_disturbance(

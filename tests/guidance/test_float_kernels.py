@@ -30,7 +30,7 @@ from service.guidance.cone_filter import (
 )
 from service.guidance.constraints import glide_slope_margin_m, state_barrier
 from service.guidance.critic import Critic, CriticState, critic_regressor, inverse_saturation
-from service.guidance.estimation import estimate_disturbance
+from service.guidance.estimation import DISTURBANCE_BOUND_M_S2, estimate_disturbance
 from service.guidance.problem import GuidanceProblem, Observation, StepInfo, time_to_go_s
 from service.guidance.saturation import control_from_gradient, input_cost
 from service.guidance.zemzev import zero_effort_errors
@@ -99,7 +99,8 @@ def ref_disturbance(
     dt = current.t_s - previous.t_s
     mass = 0.5 * (current.mass_kg + previous.mass_kg)
     accel = (current.v_m_s - previous.v_m_s) / dt
-    return np.asarray(accel - last_force_n / mass - PROBLEM.gravity_vector_m_s2, dtype=float)
+    d_hat = np.asarray(accel - last_force_n / mass - PROBLEM.gravity_vector_m_s2, dtype=float)
+    return np.clip(d_hat, -DISTURBANCE_BOUND_M_S2, DISTURBANCE_BOUND_M_S2)
 
 
 def ref_barrier(r_m: np.ndarray, sigma1: float, sigma2: float, floor_m: float) -> float:
