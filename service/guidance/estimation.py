@@ -4,7 +4,7 @@ Between two samples, v_k - v_{k-1} = dt (F_{k-1}/m + g + d), so
 d_hat = (v_k - v_{k-1})/dt - F_{k-1}/m_mean - g. It is the mean disturbance over the last sample
 when the vehicle flew the command F_{k-1}. Over a real link it sometimes did not: a setpoint that
 arrives late leaves part of the sample flown with the previous one, and the difference shows up
-as an apparent disturbance of dF/m, tens of m/s^2 where the command turns at the cone's edge.
+as an apparent disturbance of dF/m, over 10 m/s^2 where the command turns at the cone's edge.
 Fed to the glide-slope filter, such an estimate relaxes the barrier just when it binds. Each
 component is therefore clipped to +-``DISTURBANCE_BOUND_M_S2``.
 """
