@@ -42,6 +42,7 @@ from protocol.messages import (
     VehicleState,
 )
 from service.guidance.cone_filter import ZemZevCone
+from service.guidance.critic import Critic
 from service.guidance.problem import Observation
 from service.guidance.zemzev import ZemZev
 from sim_vehicle.failsafe import FailsafeConfig, Mode, select_mode
@@ -57,8 +58,8 @@ STOP_POLL_S = 0.1
 
 MAV_SEVERITY_WARNING = 4
 MAV_SEVERITY_INFO = 6
-FALLBACK_T_GO_FLOOR_S = 0.3
-"""The onboard fallback's time to go is floored here, as the default critic's is: near
+FALLBACK_T_GO_FLOOR_S = Critic.t_go_floor_s
+"""The onboard fallback's time to go is floored as the default critic's is (0.3 s): near
 touchdown the failsafe engages for single samples, and with the 0.05 s floor of plain ZEM/ZEV a
 fallback engaged at t_go = 0.1 s commanded a downward thrust (-140 kN) that left a lander at
 1.2 m/s (measured, ``pdg demo --mode realtime --speed 10``). With this floor the fallback and

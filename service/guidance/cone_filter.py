@@ -25,7 +25,13 @@ import numpy as np
 from service.guidance.critic import Critic, CriticState
 from service.guidance.estimation import disturbance_components
 from service.guidance.law import GuidanceLaw
-from service.guidance.problem import Array, GuidanceProblem, Observation, StepInfo
+from service.guidance.problem import (
+    Array,
+    GuidanceProblem,
+    Observation,
+    StepInfo,
+    clip_symmetric,
+)
 from service.guidance.zemzev import ZemZev
 
 
@@ -101,11 +107,6 @@ def _box_reach(tan_slope: float, fx_max: float, fz_max: float) -> float:
     return _dot2(1.0, abs(tan_slope), fx_max, fz_max)
 
 
-def _clip(value: float, limit: float) -> float:
-    """np.clip(value, -limit, limit) for one float (a NaN stays NaN)."""
-    return -limit if value < -limit else (limit if value > limit else value)
-
-
 def _sign(value: float) -> float:
     """np.sign for one float."""
     return 1.0 if value > 0.0 else (-1.0 if value < 0.0 else value * 0.0)
@@ -115,7 +116,7 @@ def project_components(
     u0x: float, u0z: float, cx: float, cz: float, b: float, fx_max: float, fz_max: float
 ) -> tuple[float, float, bool]:
     """``project_to_box_halfplane`` in plain floats: (u_x, u_z, feasible)."""
-    u0x, u0z = _clip(u0x, fx_max), _clip(u0z, fz_max)
+    u0x, u0z = clip_symmetric(u0x, fx_max), clip_symmetric(u0z, fz_max)
     if _dot2_at_least(cx, cz, u0x, u0z, b):
         return u0x, u0z, True
     ax, az = cx * fx_max, cz * fz_max  # constraint on y: a . y >= b
@@ -138,7 +139,7 @@ def project_components(
                 best, best_d2 = (yx, yz), d2
     if best is None:
         return _sign(ax) * fx_max, _sign(az) * fz_max, False
-    return _clip(best[0], 1.0) * fx_max, _clip(best[1], 1.0) * fz_max, True
+    return clip_symmetric(best[0], 1.0) * fx_max, clip_symmetric(best[1], 1.0) * fz_max, True
 
 
 def project_to_box_halfplane(u0: Array, c: Array, b: float, fmax: Array) -> tuple[Array, bool]:
@@ -191,7 +192,8 @@ class Filtered:
         cx, cz, b, h = self.cone.constraint_components(observation, problem, d_hat)
         fx_max, fz_max = problem.fx_max_n, problem.fz_max_n
         u0x, u0z = np.asarray(u0, dtype=float).tolist()
-        clipped_x = -fx_max if u0x < -fx_max else (fx_max if u0x > fx_max else u0x)  # _clip
+        # clip_symmetric, inlined:
+        clipped_x = -fx_max if u0x < -fx_max else (fx_max if u0x > fx_max else u0x)
         clipped_z = -fz_max if u0z < -fz_max else (fz_max if u0z > fz_max else u0z)
         fx, fz, feasible = project_components(clipped_x, clipped_z, cx, cz, b, fx_max, fz_max)
         if (

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from service.guidance.problem import Array, GuidanceProblem, Observation
+from service.guidance.problem import Array, GuidanceProblem, Observation, clip_symmetric
 
 DISTURBANCE_BOUND_M_S2 = 2.0
 """The largest disturbance the estimate reports, per axis [m/s^2]: over twice the largest
@@ -40,12 +40,7 @@ def disturbance_components(
     dx = (vx - vx_prev) / dt - fx / mass
     dz = (vz - vz_prev) / dt - fz / mass + problem.gravity_m_s2
     bound = DISTURBANCE_BOUND_M_S2
-    return _clip(dx, bound), _clip(dz, bound)
-
-
-def _clip(value: float, bound: float) -> float:
-    """``value`` within +-``bound``; a NaN stays NaN (the laws' own guards handle it)."""
-    return -bound if value < -bound else (bound if value > bound else value)
+    return clip_symmetric(dx, bound), clip_symmetric(dz, bound)  # NaN stays NaN
 
 
 def estimate_disturbance(

@@ -71,3 +71,8 @@ class StepInfo:
 def time_to_go_s(problem: GuidanceProblem, t_s: float, floor_s: float) -> float:
     """t_go = tf - t, floored so the time-to-go features stay finite at touchdown."""
     return max(problem.tf_s - t_s, floor_s)
+
+
+def clip_symmetric(value: float, limit: float) -> float:
+    """np.clip(value, -limit, limit) for one float (a NaN stays NaN)."""
+    return -limit if value < -limit else (limit if value > limit else value)
