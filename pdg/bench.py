@@ -13,8 +13,9 @@ Sections (``--only`` picks some; each is a function returning a :class:`Section`
   the whole of case 1 against one service), timed from the vehicles' tlogs.
 * ``campaign``: wall seconds of the Monte Carlo campaign (1000 draws, fuel-optimal reference
   included) on every CPU.
-* ``capacity``: the fleet capacity N of ``pdg capacity`` (the most vehicles one service answers
-  at 10 Hz with p99 latency under 20 ms and no failsafe trigger), every N tried.
+* ``capacity``: the fleet capacity N of ``pdg capacity`` over zenoh and over UDP (the most
+  vehicles one service answers at 10 Hz with p99 latency under 20 ms and no failsafe
+  trigger), every N tried; and each transport's floor, a bare echo on the service endpoint.
 * ``faults``: the link-fault sweep of ``pdg faults``, flown into ``faults/`` beside the report,
   or read from ``--fault-sweep FILE``.
 
@@ -31,26 +32,25 @@ import json
 import math
 import os
 import platform
-import signal
 import statistics
 import struct
-import subprocess
 import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Generator, Iterator
+from collections.abc import Callable, Generator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pdg.capacity import Transport
 from pdg.closed_loop import fly, guidance_problem, ic_rng
 from pdg.errors import ConfigError, PdgError
 from pdg.keygen import write_key
 from pdg.links import LinkOptions, vehicle_codec, vehicle_transport
-from pdg.service_process import ServiceProcess, free_port
+from pdg.service_process import ServiceProcess, free_port, helper_process
 from protocol.announcement import announcement_of
 from protocol.codec import time_ms
 from protocol.errors import TransportTimeout
@@ -140,28 +140,6 @@ def _spread_us(samples_s: list[float]) -> dict[str, float]:
         "p99_us": float(np.percentile(us, 99)),
         "samples": len(us),
     }
-
-
-@contextlib.contextmanager
-def _subprocess(command: list[str], log_path: Path) -> Iterator[subprocess.Popen[bytes]]:
-    """Run ``command`` (the echo process; output to ``log_path``) for the block; SIGTERM,
-    then kill, after it."""
-    with log_path.open("wb") as log:
-        process = subprocess.Popen(
-            command,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
-        try:
-            yield process
-        finally:
-            process.send_signal(signal.SIGTERM)
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
 
 
 def _observations() -> tuple[list[Observation], GuidanceProblem]:
@@ -356,7 +334,7 @@ def roundtrip_section(ctx: Context) -> Section:
     with contextlib.ExitStack() as stack:
         echo_port = free_port()
         echo = [sys.executable, "-c", "import sys, pdg.bench as b; b.echo_main(int(sys.argv[1]))"]
-        stack.enter_context(_subprocess([*echo, str(echo_port)], ctx.work_dir / "echo.log"))
+        stack.enter_context(helper_process([*echo, str(echo_port)], ctx.work_dir / "echo.log"))
         trips: dict[str, Trips] = {"zenoh_echo": _echo_trips(echo_port, payload)}
         for transport in ("zenoh", "udp"):
             port = free_port()
@@ -540,37 +518,72 @@ def campaign_section(ctx: Context) -> Section:
 
 # --- fleet capacity and faults ---------------------------------------------------------------
 
+TRANSPORTS: tuple[Transport, ...] = ("zenoh", "udp")
+
 
 def capacity_section(ctx: Context) -> Section:
-    """The fleet capacity (``pdg capacity``): the most replayed vehicles one service answers at
-    10 Hz with p99 state-to-setpoint latency under 20 ms and no failsafe trigger (quick: N = 5
-    and 10 for 2 s each, figures meaningless)."""
+    """The fleet capacity (``pdg capacity``) over zenoh and over UDP: the most replayed vehicles
+    one service answers at 10 Hz with p99 state-to-setpoint latency under 20 ms and no failsafe
+    trigger; and each transport's floor (``pdg capacity --floor``), an echo on the service
+    endpoint at 250, 500 and 1000 vehicles (quick: N = 5 and 10, and an echo of 5, for 2 s each;
+    figures meaningless). The zenoh figures keep their top-level keys; UDP's are under
+    ``udp``."""
     from pdg.capacity import CapacityConfig, measure_capacity
+    from pdg.transport_floor import FloorConfig, measure_floor
 
-    config = CapacityConfig()
+    config, floor = CapacityConfig(), FloorConfig()
     if ctx.config.quick:
         config = CapacityConfig(start_n=5, max_n=10, window_s=2.0, warmup_s=1.0, tolerance=0.5)
-    result = measure_capacity(config, sys.stderr)
-    best = result["at_capacity"]
+        floor = FloorConfig(ns=(5,), window_s=2.0, warmup_s=0.5)
+    results = {t: measure_capacity(replace(config, transport=t), sys.stderr) for t in TRANSPORTS}
+    floors = {t: measure_floor(t, floor, sys.stderr) for t in TRANSPORTS}
+    lines = [
+        f"Capacity N = **{results['zenoh']['capacity']}** over zenoh, "
+        f"**{results['udp']['capacity']}** over UDP (p99 < {config.p99_limit_ms:g} ms, no "
+        "failsafe trigger; the load generator shares the machine, its CPU is shown).",
+    ]
+    for transport in TRANSPORTS:
+        rows = [
+            [
+                str(r["n"]),
+                _fmt(r["p50_ms"], ".2f"),
+                _fmt(r["p99_ms"], ".2f"),
+                str(r["failsafe_triggers"]),
+                _fmt(r["service_cpu"], ".2f"),
+                _fmt(r["generator_cpu"], ".2f"),
+                "yes" if r["ok"] else "no",
+            ]
+            for r in results[transport]["tried"]
+        ]
+        header = ["N", "p50 ms", "p99 ms", "failsafe", "service CPU", "generator CPU", "ok"]
+        lines += ["", f"Over {transport}:", "", *_table(header, rows)]
+    lines += [
+        "",
+        "Transport floor: an echo holding the service's endpoint sends every state straight "
+        "back; its CPU per state answered is what the transport alone costs a service.",
+        "",
+    ]
     rows = [
         [
+            r["transport"],
             str(r["n"]),
-            _fmt(r["p50_ms"], ".2f"),
-            _fmt(r["p99_ms"], ".2f"),
-            str(r["failsafe_triggers"]),
-            _fmt(r["service_cpu"], ".2f"),
+            _fmt(r["answered_fraction"], ".3f"),
+            _fmt(r["echo_cpu"], ".2f"),
             _fmt(r["generator_cpu"], ".2f"),
-            "yes" if r["ok"] else "no",
+            _fmt(r["us_per_state"], ".0f"),
         ]
-        for r in result["tried"]
+        for t in TRANSPORTS
+        for r in floors[t]
     ]
-    lines = [
-        f"Capacity N = **{result['capacity']}** (p99 < {config.p99_limit_ms:g} ms, no failsafe "
-        "trigger; the load generator shares the machine, its CPU is shown).",
-        "",
-        *_table(["N", "p50 ms", "p99 ms", "failsafe", "service CPU", "generator CPU", "ok"], rows),
-    ]
-    data = {"capacity": result["capacity"], "at_capacity": best, "tried": result["tried"]}
+    lines += _table(["transport", "N", "answered", "echo CPU", "generator CPU", "us/state"], rows)
+    zenoh = results["zenoh"]
+    data = {
+        "capacity": zenoh["capacity"],
+        "at_capacity": zenoh["at_capacity"],
+        "tried": zenoh["tried"],
+        "udp": {k: results["udp"][k] for k in ("capacity", "at_capacity", "tried")},
+        "floor": floors,
+    }
     return Section(data, lines)
 
 

@@ -1,7 +1,8 @@
 """``pdg capacity``: the most vehicles one guidance service answers in realtime at 10 Hz.
 
-A light load generator plays N vehicles against one real ``pdg service`` subprocess over zenoh
-(embedded peer mode on loopback, one zenoh session for all N): each vehicle does the real
+A light load generator plays N vehicles against one real ``pdg service`` subprocess, over zenoh
+(embedded peer mode on loopback, one zenoh session for all N, a publisher per vehicle) or over
+UDP (a socket per vehicle, as N autopilots on one host would have): each vehicle does the real
 handshake (announcement, ACK of MISSION_START) and then replays a recorded descent of the
 default law, one state per control sample, in real signed MAVLink 2 frames made by the real
 :class:`~protocol.codec.Codec`. The vehicles' sample phases are spread evenly over the period.
@@ -23,6 +24,9 @@ import functools
 import json
 import math
 import os
+import resource
+import select
+import socket
 import sys
 import tempfile
 import threading
@@ -30,7 +34,7 @@ import time
 from collections.abc import Callable, Generator, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, Literal, Protocol, TextIO
 
 import numpy as np
 import zenoh
@@ -66,6 +70,9 @@ MAX_VEHICLES = MAX_SYSTEM_ID * 255
 POLL_S = 0.0005
 """The generator looks for arrived setpoints at least this often [s]."""
 INBOX_CAPACITY = 1 << 16
+UDP_RECEIVE_BUFFER = 1 << 22
+"""Receive buffer asked of each generator socket [bytes] (the kernel caps it at rmem_max)."""
+Transport = Literal["zenoh", "udp"]
 
 
 # --- pure parts ---------------------------------------------------------------------------------
@@ -134,7 +141,7 @@ def search(start: int, max_n: int, tolerance: float) -> Generator[int, bool, Non
 # --- the service under test -----------------------------------------------------------------------
 
 
-def _process_cpu_s(pid: int) -> float:
+def process_cpu_s(pid: int) -> float:
     """User + system CPU seconds of a live process (Linux /proc)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -168,40 +175,41 @@ def recorded_states() -> tuple[list[VehicleState], Announcement]:
     return states, announcement_of(scenario.vehicle, scenario.mission)
 
 
-@dataclass
-class _Vehicle:
-    name: str
-    codec: Codec
-    publisher: Any
-    started: bool = False
-    sample: int = 0
-    sent: dict[int, tuple[float, bool]] = field(default_factory=dict)
-    """Send time and in-window flag of each state not yet answered, by its ms stamp."""
+class FleetLink(Protocol):
+    """How the generator's N vehicles reach the service: by vehicle index."""
+
+    def send(self, index: int, payload: bytes) -> None: ...
+
+    def drain(self) -> Iterator[tuple[int, bytes]]:
+        """What has arrived, without waiting: (vehicle index, payload)."""
+        ...
+
+    def discard(self) -> int:
+        """Take what has arrived, without waiting or reading it: how many payloads."""
+        ...
+
+    def heard(self) -> bool:
+        """Whether the service can hear vehicle 0 yet."""
+        ...
+
+    def close(self) -> None: ...
 
 
-class LoadGenerator:
-    """N replayed vehicles on one zenoh session; :meth:`run` plays them in realtime."""
+class ZenohFleet:
+    """A publisher per vehicle on ``pdg/<name>/mavlink/out`` and one subscriber on every
+    vehicle's ``in`` key, all on one session."""
 
-    def __init__(self, session: zenoh.Session, n: int, key: bytes | None, prefix: str = "cap"):
-        self.states, self.announcement = recorded_states()
-        self.dt_s = self.announcement.dt_s
-        self.n = n
-        self.statustexts = 0
+    def __init__(self, session: zenoh.Session, names: list[str]) -> None:
+        self._index = {name: i for i, name in enumerate(names)}
         self._entities: list[Any] = []
-        self.vehicles: dict[str, _Vehicle] = {}
-        self._order: list[_Vehicle] = []
         try:
-            for i in range(n):
-                name = f"{prefix}-{i:05d}"
-                system_id, component_id = vehicle_ids(i)
-                signing = None if key is None else Signing(key, system_id % 256)
+            self._publishers: list[Any] = []
+            for name in names:
                 pub = session.declare_publisher(
                     keys.vehicle_out(name), congestion_control=zenoh.CongestionControl.BLOCK
                 )
                 self._entities.append(pub)
-                vehicle = _Vehicle(name, Codec(system_id, component_id, signing), pub)
-                self.vehicles[name] = vehicle
-                self._order.append(vehicle)
+                self._publishers.append(pub)
             self._subscriber = session.declare_subscriber(
                 keys.ALL_VEHICLES_IN, zenoh.handlers.RingChannel(INBOX_CAPACITY)
             )
@@ -209,18 +217,159 @@ class LoadGenerator:
         except BaseException:
             self.close()
             raise
+
+    def send(self, index: int, payload: bytes) -> None:
+        self._publishers[index].put(payload)
+
+    def drain(self) -> Iterator[tuple[int, bytes]]:
+        while (sample := self._subscriber.try_recv()) is not None:
+            index = self._index.get(str(sample.key_expr).split("/")[1])
+            if index is not None:
+                yield index, sample.payload.to_bytes()
+
+    def discard(self) -> int:
+        count = 0
+        while self._subscriber.try_recv() is not None:
+            count += 1
+        return count
+
+    def heard(self) -> bool:
+        return bool(self._publishers[0].matching_status.matching)
+
+    def close(self) -> None:
+        for entity in reversed(self._entities):
+            with contextlib.suppress(zenoh.ZError):  # already gone with its session
+                entity.undeclare()
+        self._entities = []
+
+
+class UdpFleet:
+    """A non-blocking UDP socket per vehicle on loopback, connected to the service's address
+    (so each vehicle is its own ``host:port`` peer, as for ``pdg vehicle --transport udp``);
+    arrivals found with one epoll over all of them."""
+
+    def __init__(self, n: int, service: tuple[str, int]) -> None:
+        _allow_open_files(n + 256)
+        self._sockets: list[socket.socket] = []
+        self._poll = select.epoll()
+        self._by_fd: dict[int, int] = {}
+        try:
+            for i in range(n):
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self._sockets.append(sock)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER)
+                sock.setblocking(False)
+                sock.bind(("127.0.0.1", 0))
+                sock.connect(service)
+                self._poll.register(sock.fileno(), select.EPOLLIN)
+                self._by_fd[sock.fileno()] = i
+        except BaseException:
+            self.close()
+            raise
+
+    def send(self, index: int, payload: bytes) -> None:
+        with contextlib.suppress(BlockingIOError, ConnectionRefusedError):  # lost, as UDP is
+            self._sockets[index].send(payload)
+
+    def drain(self) -> Iterator[tuple[int, bytes]]:
+        for fd, _ in self._poll.poll(0):
+            index = self._by_fd[fd]
+            sock = self._sockets[index]
+            while True:
+                try:
+                    payload = sock.recv(65_535)
+                except (BlockingIOError, ConnectionRefusedError):
+                    break
+                yield index, payload
+
+    def discard(self) -> int:
+        count = 0
+        for fd, _ in self._poll.poll(0):
+            sock = self._sockets[self._by_fd[fd]]
+            with contextlib.suppress(BlockingIOError, ConnectionRefusedError):
+                while True:
+                    sock.recv(65_535)
+                    count += 1
+        return count
+
+    def heard(self) -> bool:
+        return True  # nothing to match: the service's socket is bound before it logs it is up
+
+    def close(self) -> None:
+        self._poll.close()
+        for sock in self._sockets:
+            sock.close()
+        self._sockets = []
+
+
+@contextlib.contextmanager
+def fleet_link(transport: Transport, port: int, n: int) -> Iterator[FleetLink]:
+    """N vehicles' link to a service on loopback ``port`` (its embedded zenoh listener, or its
+    UDP socket), closed on leaving, with the zenoh session it opened."""
+    with contextlib.ExitStack() as stack:
+        fleet: FleetLink
+        if transport == "udp":
+            fleet = UdpFleet(n, ("127.0.0.1", port))
+        else:
+            session = open_session(ZenohConfig.embedded_vehicle(port))
+            stack.callback(session.close)
+            fleet = ZenohFleet(session, vehicle_names(n))
+        stack.callback(fleet.close)
+        yield fleet
+
+
+def wait_heard(fleet: FleetLink, timeout_s: float) -> None:
+    """Wait until the service hears the first vehicle; else TransportTimeout."""
+    deadline = time.monotonic() + timeout_s
+    while not fleet.heard():
+        if time.monotonic() > deadline:
+            raise TransportTimeout("the service does not hear the generator")
+        time.sleep(0.02)
+
+
+def _allow_open_files(count: int) -> None:
+    """Raise the soft limit on open files to ``count`` (up to the hard limit) if it is lower."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft != resource.RLIM_INFINITY and soft < count:
+        wanted = count if hard == resource.RLIM_INFINITY else min(count, hard)
+        resource.setrlimit(resource.RLIMIT_NOFILE, (wanted, hard))
+
+
+@dataclass
+class _Vehicle:
+    index: int
+    name: str
+    codec: Codec
+    started: bool = False
+    sample: int = 0
+    sent: dict[int, tuple[float, bool]] = field(default_factory=dict)
+    """Send time and in-window flag of each state not yet answered, by its ms stamp."""
+
+
+def vehicle_names(n: int, prefix: str = "cap") -> list[str]:
+    return [f"{prefix}-{i:05d}" for i in range(n)]
+
+
+class LoadGenerator:
+    """N replayed vehicles on one :class:`FleetLink`; :meth:`run` plays them in realtime."""
+
+    def __init__(self, fleet: FleetLink, n: int, key: bytes | None):
+        self.states, self.announcement = recorded_states()
+        self.dt_s = self.announcement.dt_s
+        self.n = n
+        self.statustexts = 0
+        self.fleet = fleet
+        self._order: list[_Vehicle] = []
+        for i, name in enumerate(vehicle_names(n)):
+            system_id, component_id = vehicle_ids(i)
+            signing = None if key is None else Signing(key, system_id % 256)
+            self._order.append(_Vehicle(i, name, Codec(system_id, component_id, signing)))
+        self.vehicles = {v.name: v for v in self._order}
         self.latencies: list[float | None] = []
 
-    def wait_matched(self, timeout_s: float) -> None:
-        """Wait until the service hears the first vehicle; else TransportTimeout."""
-        deadline = time.monotonic() + timeout_s
-        while not self._order[0].publisher.matching_status.matching:
-            if time.monotonic() > deadline:
-                raise TransportTimeout("the service does not hear the generator")
-            time.sleep(0.02)
-
     def _send(self, vehicle: _Vehicle, message: Any, target: int = 0) -> None:
-        vehicle.publisher.put(b"".join(vehicle.codec.encode(message, target_system=target)))
+        frames = vehicle.codec.encode(message, target_system=target)
+        self.fleet.send(vehicle.index, b"".join(frames))
 
     def _slot(self, vehicle: _Vehicle, sample_of_slot: int, in_window: bool) -> None:
         """One vehicle's turn: re-announce once a second until started, else send a state."""
@@ -237,16 +386,14 @@ class LoadGenerator:
         vehicle.sample += 1
         frames = b"".join(vehicle.codec.encode(state))
         vehicle.sent[round(state.time_s * 1000)] = (time.monotonic(), in_window)
-        vehicle.publisher.put(frames)
+        self.fleet.send(vehicle.index, frames)
 
     def _drain(self) -> None:
         """Take in what has arrived; a setpoint's arrival is when it is taken (conservative)."""
-        while (sample := self._subscriber.try_recv()) is not None:
+        for index, payload in self.fleet.drain():
             arrived = time.monotonic()
-            vehicle = self.vehicles.get(str(sample.key_expr).split("/")[1])
-            if vehicle is None:
-                continue
-            for frame in split_frames(sample.payload.to_bytes()):
+            vehicle = self._order[index]
+            for frame in split_frames(payload):
                 try:
                     msg = vehicle.codec.decode(frame).message
                 except DecodeError:
@@ -297,12 +444,6 @@ class LoadGenerator:
         unanswered = sum(1 for v in self._order for _, w in v.sent.values() if w)
         return [*self.latencies, *([None] * unanswered)]
 
-    def close(self) -> None:
-        for entity in reversed(self._entities):
-            with contextlib.suppress(zenoh.ZError):  # already gone with its session
-                entity.undeclare()
-        self._entities = []
-
 
 # --- one N, and the search ------------------------------------------------------------------------
 
@@ -317,39 +458,42 @@ class CapacityConfig:
     tolerance: float = 0.05
     law: str = DEFAULT_LAW
     sign: bool = True
+    transport: Transport = "zenoh"
     json_path: Path | None = None
 
 
 @contextlib.contextmanager
 def loaded_service(
-    n: int, workdir: Path, sign: bool = True, law: str = DEFAULT_LAW
+    n: int,
+    workdir: Path,
+    sign: bool = True,
+    law: str = DEFAULT_LAW,
+    transport: Transport = "zenoh",
 ) -> Iterator[tuple[ServiceProcess, LoadGenerator]]:
-    """A fresh service and a generator of ``n`` vehicles connected to it (signed with a fresh
-    key in ``workdir`` unless ``sign`` is False). Leaving stops the service if it still runs,
-    then closes the generator and its zenoh session."""
+    """A fresh service and a generator of ``n`` vehicles connected to it over ``transport``
+    (signed with a fresh key in ``workdir`` unless ``sign`` is False). Leaving stops the service
+    if it still runs, then closes the generator and its zenoh session."""
     key_file = None
     if sign:
         key_file = workdir / "mavlink.key"
         write_key(key_file)
+    key = None if key_file is None else parse_key(key_file.read_text())
     service = ServiceProcess(
-        workdir, free_port(), law=law, key_file=key_file, signed=key_file is not None
+        workdir,
+        free_port(),
+        law=law,
+        key_file=key_file,
+        signed=key_file is not None,
+        transport=transport,
     )
-    try:
+    with contextlib.ExitStack() as stack:
+        stack.callback(service.stop)
         service.wait_up()
-        session = open_session(ZenohConfig.embedded_vehicle(service.port))
-        try:
-            key = None if key_file is None else parse_key(key_file.read_text())
-            generator = LoadGenerator(session, n, key)
-            try:
-                generator.wait_matched(20.0)
-                yield service, generator
-            finally:
-                service.stop()
-                generator.close()
-        finally:
-            session.close()
-    finally:
-        service.stop()
+        fleet = stack.enter_context(fleet_link(transport, service.port, n))
+        generator = LoadGenerator(fleet, n, key)
+        stack.callback(service.stop)  # stopped before its peers go
+        wait_heard(fleet, 20.0)
+        yield service, generator
 
 
 def measure_n(n: int, config: CapacityConfig) -> dict[str, Any]:
@@ -357,13 +501,16 @@ def measure_n(n: int, config: CapacityConfig) -> dict[str, Any]:
     marks: dict[str, tuple[float, float, float]] = {}
     with (
         tempfile.TemporaryDirectory(prefix="pdg-capacity-") as tmp,
-        loaded_service(n, Path(tmp), config.sign, config.law) as (service, generator),
+        loaded_service(n, Path(tmp), config.sign, config.law, config.transport) as (
+            service,
+            generator,
+        ),
     ):
 
         def on_window(start: bool) -> None:
             marks["start" if start else "end"] = (
                 time.monotonic(),
-                _process_cpu_s(service.process.pid),
+                process_cpu_s(service.process.pid),
                 time.process_time(),
             )
 
@@ -371,7 +518,11 @@ def measure_n(n: int, config: CapacityConfig) -> dict[str, Any]:
         rc, stop_s = service.stop()
         stats = service.stats()
     (w0, s0, g0), (w1, s1, g1) = marks["start"], marks["end"]
-    result: dict[str, Any] = {"n": n, **summarize(latencies, generator.dt_s)}
+    result: dict[str, Any] = {
+        "n": n,
+        "transport": config.transport,
+        **summarize(latencies, generator.dt_s),
+    }
     result["started"] = sum(v.started for v in generator.vehicles.values())
     result["service_cpu"] = (s1 - s0) / (w1 - w0)
     result["generator_cpu"] = (g1 - g0) / (w1 - w0)
@@ -439,11 +590,15 @@ def run(config: CapacityConfig) -> int:
     result = measure_capacity(config, sys.stdout)
     best = result["at_capacity"]
     if best is None:
-        print(f"fleet capacity: no N tried met p99 < {config.p99_limit_ms} ms without failsafe")
+        print(
+            f"fleet capacity over {config.transport}: no N tried met p99 < "
+            f"{config.p99_limit_ms} ms without failsafe"
+        )
     else:
         print(
-            f"fleet capacity: N = {best['n']} (p99 {best['p99_ms']:.1f} ms; service "
-            f"{best['service_cpu']:.0%} of a core, load generator {best['generator_cpu']:.0%})"
+            f"fleet capacity over {config.transport}: N = {best['n']} (p99 "
+            f"{best['p99_ms']:.1f} ms; service {best['service_cpu']:.0%} of a core, load "
+            f"generator {best['generator_cpu']:.0%})"
         )
     if config.json_path is not None:
         config.json_path.write_text(json.dumps(result, indent=1) + "\n")

@@ -309,6 +309,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max", dest="max_n", type=int, default=4000, help="largest N to try")
     p.add_argument("--start", dest="start_n", type=int, default=100, help="first N (doubled)")
     p.add_argument("--window-s", type=float, default=10.0, help="measured seconds per N")
+    p.add_argument(
+        "--transport",
+        choices=("zenoh", "udp"),
+        default="zenoh",
+        help="zenoh (embedded peer, a publisher per vehicle) or UDP (a socket per vehicle)",
+    )
+    p.add_argument(
+        "--floor",
+        action="store_true",
+        help="instead: the transport's own cost, an echo on the service endpoint at N = 250, "
+        "500, 1000",
+    )
     p.add_argument("--json", dest="json_path", type=Path, help="write every N tried here")
 
     p = sub.add_parser(
@@ -495,6 +507,11 @@ def main(argv: list[str] | None = None) -> int:
             from pdg.keygen import run as run_keygen
 
             return run_keygen(args.file)
+        if args.command == "capacity" and args.floor:
+            from pdg.transport_floor import FloorConfig
+            from pdg.transport_floor import run as run_floor
+
+            return run_floor(args.transport, FloorConfig(window_s=args.window_s), args.json_path)
         if args.command == "capacity":
             from pdg.capacity import CapacityConfig
             from pdg.capacity import run as run_capacity
@@ -504,6 +521,7 @@ def main(argv: list[str] | None = None) -> int:
                     max_n=args.max_n,
                     start_n=args.start_n,
                     window_s=args.window_s,
+                    transport=args.transport,
                     json_path=args.json_path,
                 )
             )

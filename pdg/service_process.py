@@ -1,8 +1,10 @@
 """A ``pdg service`` subprocess, as ``pdg demo``, ``pdg faults``, ``pdg capacity`` and
-``pdg bench`` run it: its own TOML, log and ``--stats`` JSON, stopped with SIGTERM."""
+``pdg bench`` run it: its own TOML, log and ``--stats`` JSON, stopped with SIGTERM; and the
+helper processes (echoes) the benchmarks run beside it."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -10,6 +12,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal
 
@@ -104,3 +107,24 @@ class ServiceProcess(Closing):
     def stats(self) -> dict[str, Any]:
         """The ``--stats`` JSON it wrote on exit (empty if it wrote none)."""
         return json.loads(self.stats_path.read_text()) if self.stats_path.exists() else {}
+
+
+@contextlib.contextmanager
+def helper_process(command: list[str], log_path: Path) -> Iterator[subprocess.Popen[bytes]]:
+    """Run ``command`` (output to ``log_path``) for the block; SIGTERM, then kill, after it."""
+    with log_path.open("wb") as log:
+        process = subprocess.Popen(
+            command,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        try:
+            yield process
+        finally:
+            process.send_signal(signal.SIGTERM)
+            try:
+                process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()

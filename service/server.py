@@ -5,11 +5,13 @@ its announcement arrives; the service then starts its mission with COMMAND_LONG
 (MISSION_START) and answers every accepted state with a setpoint that echoes its stamp (and,
 at 1 Hz, the law's diagnostics as PDG_GUIDANCE_DIAG).
 Nothing that arrives can raise out of the loop: bad frames and bad states are counted by
-reason and reported with STATUSTEXT.
+reason and reported with STATUSTEXT. Each vehicle's HEARTBEAT keeps its own phase in the
+period, spread over it, so the service never stops to greet a whole fleet at once.
 """
 
 from __future__ import annotations
 
+import heapq
 import logging
 import math
 import threading
@@ -43,6 +45,9 @@ STATUS_INTERVAL_S = 1.0
 MAX_BATCH = 1024
 """At most this many queued messages are taken in at once (and searched for superseded
 states)."""
+GOLDEN_FRACTION = (math.sqrt(5.0) - 1.0) / 2.0
+"""Vehicle k's heartbeat phase is k times this, modulo one period: any number of vehicles
+discovered together still get phases spread evenly over the period."""
 
 
 @dataclass
@@ -72,7 +77,8 @@ class GuidanceServer:
         self.config, self.link, self._clock = config, link, clock
         self.peers: dict[str, Peer] = {}
         self.errors: Counter[str] = Counter()
-        self._last_heartbeat = -1e9
+        self._heartbeats: list[tuple[float, int, str]] = []
+        """(due time, discovery index, vehicle): a heap, one entry per vehicle."""
 
     # -- the loop --------------------------------------------------------------------------
     def serve(self, stop: threading.Event, poll_s: float = 0.05) -> None:
@@ -125,18 +131,23 @@ class GuidanceServer:
         return kept
 
     def _heartbeat(self) -> None:
-        now = self._clock()
-        if now - self._last_heartbeat < self.config.heartbeat_s:
-            return
-        self._last_heartbeat = now
-        for peer in self.peers.values():
-            self.link.send(Heartbeat(is_guidance=True, active=peer.started), peer.name)
+        """A HEARTBEAT to each vehicle whose turn has come: every ``heartbeat_s``, in its own
+        phase (the first within one period of its discovery)."""
+        now, period = self._clock(), self.config.heartbeat_s
+        while self._heartbeats and self._heartbeats[0][0] <= now:
+            due, index, name = self._heartbeats[0]
+            self.link.send(Heartbeat(is_guidance=True, active=self.peers[name].started), name)
+            due += period * (math.floor((now - due) / period) + 1)  # next in phase after now
+            heapq.heapreplace(self._heartbeats, (max(due, now + 1e-9), index, name))
 
     # -- dispatch --------------------------------------------------------------------------
     def _peer(self, rx: Received) -> Peer:
         peer = self.peers.get(rx.peer)
         if peer is None:
             peer = self.peers[rx.peer] = Peer(rx.peer, rx.system_id)
+            index = len(self.peers) - 1
+            phase = (index * GOLDEN_FRACTION) % 1.0 * self.config.heartbeat_s
+            heapq.heappush(self._heartbeats, (self._clock() + phase, index, rx.peer))
             log.info("discovered vehicle %s (system %d)", rx.peer, rx.system_id)
         return peer
 

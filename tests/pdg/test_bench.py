@@ -60,6 +60,12 @@ def test_quick_bench_writes_every_section(tmp_path: Path) -> None:
     capacity = sections["capacity"]
     assert [r["n"] for r in capacity["tried"]][:1] == [5]
     assert capacity["capacity"] in {0, *(r["n"] for r in capacity["tried"] if r["ok"])}
+    udp = capacity["udp"]
+    assert [r["n"] for r in udp["tried"]][:1] == [5]
+    assert {r["transport"] for r in udp["tried"]} == {"udp"}
+    for transport in ("zenoh", "udp"):
+        (echo,) = capacity["floor"][transport]
+        assert echo["n"] == 5 and echo["answered_fraction"] > 0.9, echo
     assert sections["faults"]["summary"] == {
         "grid": {
             "cells": 2,

@@ -17,6 +17,7 @@ import pytest
 from pdg.capacity import (
     MAX_VEHICLES,
     CapacityConfig,
+    Transport,
     loaded_service,
     measure_n,
     passes,
@@ -25,6 +26,7 @@ from pdg.capacity import (
     summarize,
     vehicle_ids,
 )
+from pdg.transport_floor import FloorConfig, measure_floor
 
 
 def test_every_vehicle_is_its_own_source_and_signing_stream() -> None:
@@ -73,8 +75,10 @@ def test_search_doubles_then_bisects() -> None:
 
 
 @pytest.mark.timeout(90)
-def test_generator_handshakes_and_every_state_is_answered() -> None:
-    result = measure_n(5, CapacityConfig(window_s=2.0, warmup_s=1.5))
+@pytest.mark.parametrize("transport", ["zenoh", "udp"])
+def test_generator_handshakes_and_every_state_is_answered(transport: Transport) -> None:
+    result = measure_n(5, CapacityConfig(window_s=2.0, warmup_s=1.5, transport=transport))
+    assert result["transport"] == transport
     assert result["started"] == 5
     assert result["states"] >= 5 * 15  # 10 Hz for 2 s, less the edges
     assert result["unanswered_fraction"] == 0.0
@@ -110,3 +114,13 @@ def test_sigterm_under_load_exits_within_a_second(tmp_path: Path) -> None:
     assert seconds < 1.0, f"SIGTERM under load took {seconds:.2f} s"
     assert stats["vehicles"] == n
     assert stats["setpoints"] > 0
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize("transport", ["zenoh", "udp"])
+def test_transport_floor_echoes_every_state_and_charges_the_echo(transport: Transport) -> None:
+    (row,) = measure_floor(transport, FloorConfig(ns=(20,), window_s=1.5, warmup_s=0.5))
+    assert row["n"] == 20 and row["transport"] == transport
+    assert row["answered_fraction"] == pytest.approx(1.0, abs=0.02)  # window edges only
+    assert row["echo_cpu"] > 0.0
+    assert row["us_per_state"] > 0.0

@@ -17,6 +17,7 @@ from protocol.messages import (
     CommandAck,
     CommandRequest,
     CommandResult,
+    Heartbeat,
     Setpoint,
     StatusText,
     VehicleState,
@@ -159,3 +160,44 @@ def test_a_service_that_fell_behind_answers_the_freshest_state_only(started: Rig
     (setpoint,) = [m for m in started.inbox() if isinstance(m, Setpoint)]
     assert setpoint.time_s == 0.2
     assert started.server.stats()["superseded"] == 3
+
+
+class ManualClock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+@pytest.mark.timeout(30)
+def test_heartbeats_keep_one_period_each_and_are_spread_over_it() -> None:
+    clock, bus = ManualClock(), MemoryBus()
+    server = GuidanceServer(
+        ServiceConfig(default_law="zemzev", heartbeat_s=1.0),
+        MavlinkLink(bus.endpoint(bus.SERVICE), Codec(250, 191)),
+        clock=clock,
+    )
+    n = 50
+    vehicles = [MavlinkLink(bus.endpoint(f"v{i}"), Codec(1 + i, 1)) for i in range(n)]
+    for v in vehicles:  # all discovered in one batch, as after a service restart
+        v.send(ANNOUNCEMENT)
+    for rx in server._receive_batch(0.0):
+        server.handle(rx)
+
+    def heartbeats(v: MavlinkLink) -> int:
+        count = 0
+        while True:
+            try:
+                count += isinstance(v.recv(0.0).message, Heartbeat)
+            except TransportTimeout:
+                return count
+
+    sent_per_tick = []
+    for _ in range(300):  # 3 s in 10 ms ticks
+        server._heartbeat()
+        sent_per_tick.append(sum(heartbeats(v) for v in vehicles))
+        clock.now += 0.01
+    assert sum(sent_per_tick[:100]) == n  # each vehicle's first within one period
+    assert sum(sent_per_tick) == 3 * n  # then one per period each
+    assert max(sent_per_tick) <= 2  # spread: 50 vehicles over 100 ticks
