@@ -65,7 +65,8 @@ def test_quick_bench_writes_every_section(tmp_path: Path) -> None:
     assert {r["transport"] for r in udp["tried"]} == {"udp"}
     for transport in ("zenoh", "udp"):
         (echo,) = capacity["floor"][transport]
-        assert echo["n"] == 5 and echo["answered_fraction"] > 0.9, echo
+        assert echo["n"] == 5
+        assert echo["answered_fraction"] > 0.9, echo
     assert sections["faults"]["summary"] == {
         "grid": {
             "cells": 2,

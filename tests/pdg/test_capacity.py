@@ -120,7 +120,8 @@ def test_sigterm_under_load_exits_within_a_second(tmp_path: Path) -> None:
 @pytest.mark.parametrize("transport", ["zenoh", "udp"])
 def test_transport_floor_echoes_every_state_and_charges_the_echo(transport: Transport) -> None:
     (row,) = measure_floor(transport, FloorConfig(ns=(20,), window_s=1.5, warmup_s=0.5))
-    assert row["n"] == 20 and row["transport"] == transport
+    assert row["n"] == 20
+    assert row["transport"] == transport
     assert row["answered_fraction"] == pytest.approx(1.0, abs=0.02)  # window edges only
     assert row["echo_cpu"] > 0.0
     assert row["us_per_state"] > 0.0
