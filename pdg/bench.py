@@ -45,9 +45,9 @@ from typing import Any
 
 import numpy as np
 
-from pdg.capacity import Transport
 from pdg.closed_loop import fly, guidance_problem, ic_rng
 from pdg.errors import ConfigError, PdgError
+from pdg.fleet_link import Transport
 from pdg.keygen import write_key
 from pdg.links import LinkOptions, vehicle_codec, vehicle_transport
 from pdg.service_process import ServiceProcess, free_port, helper_process

@@ -24,9 +24,6 @@ import functools
 import json
 import math
 import os
-import resource
-import select
-import socket
 import sys
 import tempfile
 import threading
@@ -34,20 +31,19 @@ import time
 from collections.abc import Callable, Generator, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Protocol, TextIO
+from typing import Any, TextIO
 
 import numpy as np
-import zenoh
 
 from pdg.closed_loop import fly, ic_rng
 from pdg.errors import ConfigError
+from pdg.fleet_link import FleetLink, Transport, fleet_link, vehicle_names, wait_heard
 from pdg.keygen import write_key
 from pdg.links import SERVICE_SYSTEM_ID
 from pdg.service_process import ServiceProcess, free_port
-from protocol import keys
 from protocol.announcement import announcement_of
 from protocol.codec import Codec, split_frames
-from protocol.errors import DecodeError, TransportTimeout
+from protocol.errors import DecodeError
 from protocol.messages import (
     Announcement,
     Command,
@@ -60,7 +56,6 @@ from protocol.messages import (
     VehicleState,
 )
 from protocol.signing import Signing, parse_key
-from protocol.zenoh_transport import ZenohConfig, open_session
 from service.guidance import DEFAULT_LAW, make_law
 from sim_vehicle.scenario import load_scenario
 
@@ -69,10 +64,6 @@ MAX_SYSTEM_ID = SERVICE_SYSTEM_ID - 1
 MAX_VEHICLES = MAX_SYSTEM_ID * 255
 POLL_S = 0.0005
 """The generator looks for arrived setpoints at least this often [s]."""
-INBOX_CAPACITY = 1 << 16
-UDP_RECEIVE_BUFFER = 1 << 22
-"""Receive buffer asked of each generator socket [bytes] (the kernel caps it at rmem_max)."""
-Transport = Literal["zenoh", "udp"]
 
 
 # --- pure parts ---------------------------------------------------------------------------------
@@ -175,166 +166,6 @@ def recorded_states() -> tuple[list[VehicleState], Announcement]:
     return states, announcement_of(scenario.vehicle, scenario.mission)
 
 
-class FleetLink(Protocol):
-    """How the generator's N vehicles reach the service: by vehicle index."""
-
-    def send(self, index: int, payload: bytes) -> None: ...
-
-    def drain(self) -> Iterator[tuple[int, bytes]]:
-        """What has arrived, without waiting: (vehicle index, payload)."""
-        ...
-
-    def discard(self) -> int:
-        """Take what has arrived, without waiting or reading it: how many payloads."""
-        ...
-
-    def heard(self) -> bool:
-        """Whether the service can hear vehicle 0 yet."""
-        ...
-
-    def close(self) -> None: ...
-
-
-class ZenohFleet:
-    """A publisher per vehicle on ``pdg/<name>/mavlink/out`` and one subscriber on every
-    vehicle's ``in`` key, all on one session."""
-
-    def __init__(self, session: zenoh.Session, names: list[str]) -> None:
-        self._index = {name: i for i, name in enumerate(names)}
-        self._entities: list[Any] = []
-        try:
-            self._publishers: list[Any] = []
-            for name in names:
-                pub = session.declare_publisher(
-                    keys.vehicle_out(name), congestion_control=zenoh.CongestionControl.BLOCK
-                )
-                self._entities.append(pub)
-                self._publishers.append(pub)
-            self._subscriber = session.declare_subscriber(
-                keys.ALL_VEHICLES_IN, zenoh.handlers.RingChannel(INBOX_CAPACITY)
-            )
-            self._entities.append(self._subscriber)
-        except BaseException:
-            self.close()
-            raise
-
-    def send(self, index: int, payload: bytes) -> None:
-        self._publishers[index].put(payload)
-
-    def drain(self) -> Iterator[tuple[int, bytes]]:
-        while (sample := self._subscriber.try_recv()) is not None:
-            index = self._index.get(str(sample.key_expr).split("/")[1])
-            if index is not None:
-                yield index, sample.payload.to_bytes()
-
-    def discard(self) -> int:
-        count = 0
-        while self._subscriber.try_recv() is not None:
-            count += 1
-        return count
-
-    def heard(self) -> bool:
-        return bool(self._publishers[0].matching_status.matching)
-
-    def close(self) -> None:
-        for entity in reversed(self._entities):
-            with contextlib.suppress(zenoh.ZError):  # already gone with its session
-                entity.undeclare()
-        self._entities = []
-
-
-class UdpFleet:
-    """A non-blocking UDP socket per vehicle on loopback, connected to the service's address
-    (so each vehicle is its own ``host:port`` peer, as for ``pdg vehicle --transport udp``);
-    arrivals found with one epoll over all of them."""
-
-    def __init__(self, n: int, service: tuple[str, int]) -> None:
-        _allow_open_files(n + 256)
-        self._sockets: list[socket.socket] = []
-        self._poll = select.epoll()
-        self._by_fd: dict[int, int] = {}
-        try:
-            for i in range(n):
-                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                self._sockets.append(sock)
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER)
-                sock.setblocking(False)
-                sock.bind(("127.0.0.1", 0))
-                sock.connect(service)
-                self._poll.register(sock.fileno(), select.EPOLLIN)
-                self._by_fd[sock.fileno()] = i
-        except BaseException:
-            self.close()
-            raise
-
-    def send(self, index: int, payload: bytes) -> None:
-        with contextlib.suppress(BlockingIOError, ConnectionRefusedError):  # lost, as UDP is
-            self._sockets[index].send(payload)
-
-    def drain(self) -> Iterator[tuple[int, bytes]]:
-        for fd, _ in self._poll.poll(0):
-            index = self._by_fd[fd]
-            sock = self._sockets[index]
-            while True:
-                try:
-                    payload = sock.recv(65_535)
-                except (BlockingIOError, ConnectionRefusedError):
-                    break
-                yield index, payload
-
-    def discard(self) -> int:
-        count = 0
-        for fd, _ in self._poll.poll(0):
-            sock = self._sockets[self._by_fd[fd]]
-            with contextlib.suppress(BlockingIOError, ConnectionRefusedError):
-                while True:
-                    sock.recv(65_535)
-                    count += 1
-        return count
-
-    def heard(self) -> bool:
-        return True  # nothing to match: the service's socket is bound before it logs it is up
-
-    def close(self) -> None:
-        self._poll.close()
-        for sock in self._sockets:
-            sock.close()
-        self._sockets = []
-
-
-@contextlib.contextmanager
-def fleet_link(transport: Transport, port: int, n: int) -> Iterator[FleetLink]:
-    """N vehicles' link to a service on loopback ``port`` (its embedded zenoh listener, or its
-    UDP socket), closed on leaving, with the zenoh session it opened."""
-    with contextlib.ExitStack() as stack:
-        fleet: FleetLink
-        if transport == "udp":
-            fleet = UdpFleet(n, ("127.0.0.1", port))
-        else:
-            session = open_session(ZenohConfig.embedded_vehicle(port))
-            stack.callback(session.close)
-            fleet = ZenohFleet(session, vehicle_names(n))
-        stack.callback(fleet.close)
-        yield fleet
-
-
-def wait_heard(fleet: FleetLink, timeout_s: float) -> None:
-    """Wait until the service hears the first vehicle; else TransportTimeout."""
-    deadline = time.monotonic() + timeout_s
-    while not fleet.heard():
-        if time.monotonic() > deadline:
-            raise TransportTimeout("the service does not hear the generator")
-        time.sleep(0.02)
-
-
-def _allow_open_files(count: int) -> None:
-    """Raise the soft limit on open files to ``count`` (up to the hard limit) if it is lower."""
-    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
-    if soft != resource.RLIM_INFINITY and soft < count:
-        wanted = count if hard == resource.RLIM_INFINITY else min(count, hard)
-        resource.setrlimit(resource.RLIMIT_NOFILE, (wanted, hard))
-
-
 @dataclass
 class _Vehicle:
     index: int
@@ -344,10 +175,6 @@ class _Vehicle:
     sample: int = 0
     sent: dict[int, tuple[float, bool]] = field(default_factory=dict)
     """Send time and in-window flag of each state not yet answered, by its ms stamp."""
-
-
-def vehicle_names(n: int, prefix: str = "cap") -> list[str]:
-    return [f"{prefix}-{i:05d}" for i in range(n)]
 
 
 class LoadGenerator:

@@ -23,16 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from pdg.capacity import (
-    POLL_S,
-    FleetLink,
-    Transport,
-    fleet_link,
-    process_cpu_s,
-    recorded_states,
-    slot_time,
-    wait_heard,
-)
+from pdg.capacity import POLL_S, process_cpu_s, recorded_states, slot_time
+from pdg.fleet_link import FleetLink, Transport, fleet_link, wait_heard
 from pdg.service_process import free_port, helper_process
 from protocol.codec import Codec
 from protocol.errors import TransportTimeout

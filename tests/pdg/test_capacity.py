@@ -17,7 +17,6 @@ import pytest
 from pdg.capacity import (
     MAX_VEHICLES,
     CapacityConfig,
-    Transport,
     loaded_service,
     measure_n,
     passes,
@@ -26,6 +25,7 @@ from pdg.capacity import (
     summarize,
     vehicle_ids,
 )
+from pdg.fleet_link import Transport
 from pdg.transport_floor import FloorConfig, measure_floor
 
 
