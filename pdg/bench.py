@@ -51,6 +51,7 @@ from pdg.fleet_link import Transport
 from pdg.keygen import write_key
 from pdg.links import LinkOptions, vehicle_codec, vehicle_transport
 from pdg.service_process import ServiceProcess, free_port, helper_process
+from pdg.transport_floor import ECHO_CODE
 from protocol.announcement import announcement_of
 from protocol.codec import time_ms
 from protocol.errors import TransportTimeout
@@ -65,7 +66,6 @@ from protocol.messages import (
 )
 from protocol.zenoh_transport import (
     ZenohConfig,
-    ZenohServiceTransport,
     ZenohVehicleTransport,
     open_session,
 )
@@ -238,23 +238,6 @@ def guidance_section(ctx: Context) -> Section:
 # --- roundtrip ------------------------------------------------------------------------------
 
 
-def echo_main(port: int) -> None:
-    """The raw echo (run in its own process): every frame heard on the zenoh service endpoint
-    goes straight back to its sender, until SIGTERM."""
-    from pdg.service_cmd import install_stop_handlers
-
-    sys.setswitchinterval(2e-4)  # as ``pdg.cli.main`` sets it for the service
-    stop = threading.Event()
-    install_stop_handlers(stop)
-    with ZenohServiceTransport(ZenohConfig.embedded_service(port)) as transport:
-        while not stop.is_set():
-            try:
-                datagram = transport.recv(0.05)
-            except TransportTimeout:
-                continue
-            transport.send(datagram.payload, datagram.peer)
-
-
 def _echo_trips(port: int, payload: bytes) -> Trips:
     """Round trips of ``payload`` through the echo process, one per ``next``, on the same
     zenoh endpoints and session configuration the vehicles and the service use."""
@@ -333,8 +316,8 @@ def roundtrip_section(ctx: Context) -> Section:
     payload = b"".join(vehicle_codec(signed, 1).encode(_vehicle_states()[0]))
     with contextlib.ExitStack() as stack:
         echo_port = free_port()
-        echo = [sys.executable, "-c", "import sys, pdg.bench as b; b.echo_main(int(sys.argv[1]))"]
-        stack.enter_context(helper_process([*echo, str(echo_port)], ctx.work_dir / "echo.log"))
+        echo = [sys.executable, "-c", ECHO_CODE, "zenoh", str(echo_port)]
+        stack.enter_context(helper_process(echo, ctx.work_dir / "echo.log"))
         trips: dict[str, Trips] = {"zenoh_echo": _echo_trips(echo_port, payload)}
         for transport in ("zenoh", "udp"):
             port = free_port()

@@ -133,14 +133,7 @@ class UdpFleet:
                 yield index, payload
 
     def discard(self) -> int:
-        count = 0
-        for fd, _ in self._poll.poll(0):
-            sock = self._sockets[self._by_fd[fd]]
-            with contextlib.suppress(BlockingIOError, ConnectionRefusedError):
-                while True:
-                    sock.recv(65_535)
-                    count += 1
-        return count
+        return sum(1 for _ in self.drain())
 
     def heard(self) -> bool:
         return True  # nothing to match: the service's socket is bound before it logs it is up

@@ -80,11 +80,7 @@ class ServiceProcess(Closing):
 
     def wait_up(self, timeout_s: float = 30.0) -> None:
         """Return once the service's loop runs; raise with its log if it died or never did."""
-        deadline = time.monotonic() + timeout_s
-        while UP_LINE not in self.log_path.read_text():
-            if self.process.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError("service did not start:\n" + self.log_path.read_text())
-            time.sleep(0.05)
+        wait_for_line(self.process, self.log_path, UP_LINE, timeout_s, "service")
 
     def kill(self) -> None:
         """SIGKILL now: no stats are written, as after a crash."""
@@ -107,6 +103,18 @@ class ServiceProcess(Closing):
     def stats(self) -> dict[str, Any]:
         """The ``--stats`` JSON it wrote on exit (empty if it wrote none)."""
         return json.loads(self.stats_path.read_text()) if self.stats_path.exists() else {}
+
+
+def wait_for_line(
+    process: subprocess.Popen[bytes], log_path: Path, line: str, timeout_s: float, what: str
+) -> None:
+    """Return once ``line`` is in ``process``'s log; raise with the log if it died first or
+    never wrote it (``what``: the process's name in the message)."""
+    deadline = time.monotonic() + timeout_s
+    while line not in log_path.read_text():
+        if process.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"{what} did not start:\n" + log_path.read_text())
+        time.sleep(0.05)
 
 
 @contextlib.contextmanager

@@ -25,17 +25,17 @@ from typing import Any, TextIO
 
 from pdg.capacity import POLL_S, process_cpu_s, recorded_states, slot_time
 from pdg.fleet_link import FleetLink, Transport, fleet_link, wait_heard
-from pdg.service_process import free_port, helper_process
+from pdg.links import LinkOptions, service_transport
+from pdg.service_process import free_port, helper_process, wait_for_line
 from protocol.codec import Codec
 from protocol.errors import TransportTimeout
 from protocol.signing import Signing, generate_key, parse_key
-from protocol.transport import Transport as Endpoint
-from protocol.udp_transport import UdpServiceTransport
-from protocol.zenoh_transport import ZenohConfig, ZenohServiceTransport
 
 RATE_HZ = 10.0
 START_TIMEOUT_S = 20.0
 UP_LINE = "transport echo up"
+ECHO_CODE = "import sys, pdg.transport_floor as f; f.echo_main(sys.argv[1], int(sys.argv[2]))"
+"""``python -c`` code of the echo process; its arguments: transport, port."""
 
 
 @dataclass(frozen=True)
@@ -45,21 +45,16 @@ class FloorConfig:
     warmup_s: float = 2.0
 
 
-def _endpoint(transport: Transport, port: int) -> Endpoint:
-    if transport == "udp":
-        return UdpServiceTransport(("127.0.0.1", port))
-    return ZenohServiceTransport(ZenohConfig.embedded_service(port))
-
-
 def echo_main(transport: Transport, port: int) -> None:
-    """The subprocess: every payload heard on the service endpoint goes straight back to its
-    sender, until SIGTERM."""
+    """The echo process: every payload heard on the service endpoint (the embedded zenoh
+    listener, or UDP, on loopback ``port``) goes straight back to its sender, until SIGTERM."""
     from pdg.service_cmd import install_stop_handlers
 
     sys.setswitchinterval(2e-4)  # as ``pdg.cli.main`` sets it for the service
     stop = threading.Event()
     install_stop_handlers(stop)
-    with _endpoint(transport, port) as endpoint:
+    options = LinkOptions(transport=transport, port=port, udp_service=("127.0.0.1", port))
+    with service_transport(options) as endpoint:
         print(UP_LINE, flush=True)
         while not stop.is_set():
             with contextlib.suppress(TransportTimeout):
@@ -74,16 +69,10 @@ def measure_echo(
     over the window, the fraction of the window's states answered, and the echo's CPU per state
     answered [us]."""
     port = free_port()
-    command = [
-        sys.executable,
-        "-c",
-        "import sys, pdg.transport_floor as f; f.echo_main(sys.argv[1], int(sys.argv[2]))",
-        transport,
-        str(port),
-    ]
+    command = [sys.executable, "-c", ECHO_CODE, transport, str(port)]
     log = workdir / f"echo-{transport}-{n}.log"
     with helper_process(command, log) as process:
-        _wait_up(process, log)
+        wait_for_line(process, log, UP_LINE, START_TIMEOUT_S, "the transport echo")
         with fleet_link(transport, port, n) as fleet:
             wait_heard(fleet, START_TIMEOUT_S)
             played = _play(fleet, n, config, process.pid)
@@ -97,15 +86,6 @@ def measure_echo(
         "answered_fraction": answered,
         "us_per_state": played["cpu"] / rate * 1e6 if rate else None,
     }
-
-
-def _wait_up(process: Any, log: Path) -> None:
-    """Until the echo holds its endpoint (it logs ``UP_LINE``); raise with its log if it died."""
-    deadline = time.monotonic() + START_TIMEOUT_S
-    while UP_LINE not in log.read_text():
-        if process.poll() is not None or time.monotonic() > deadline:
-            raise RuntimeError("the transport echo did not start:\n" + log.read_text())
-        time.sleep(0.05)
 
 
 def _state_payload() -> bytes:
