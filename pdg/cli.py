@@ -1,4 +1,10 @@
-"""The ``pdg`` command line. Argument parsing lives here; each command calls a plain ``run``."""
+"""The ``pdg`` command line: it parses flags and calls each command's ``run``; nothing else.
+
+Product commands fly, serve and analyse descents; ``pdg lab ...`` holds the benchmarks and
+experiments, built on the same public entries. One grammar throughout: ``--case {N,all}``,
+``--ics {I,J,...,all}``, ``--json FILE|-``, ``--plots DIR``, ``--out DIR``, ``--seed N``. A bad
+value is one line on stderr and exit status 2.
+"""
 
 from __future__ import annotations
 
@@ -6,10 +12,14 @@ import argparse
 import gc
 import json
 import logging
+import math
 import sys
+import threading
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
-from pdg.errors import PdgError
+from pdg_errors import PdgError
 from sim_vehicle import outcome
 
 LANDED_HELP = (
@@ -20,15 +30,122 @@ LANDED_HELP = (
     "box. 'crashed' means ground contact (rz <= 0). An axis is saturated in a sample when "
     f"|F| >= {outcome.SATURATION_FRACTION:.0%} of its limit."
 )
+LAB_COMMANDS = ("bench", "capacity", "floor", "fuzz", "compare", "reproduce")
+REALTIME_COMMANDS = {"service", "vehicle", "demo", "faults", "bench", "capacity", "floor"}
+"""Commands whose loops run against the wall clock get the interpreter tuning of
+:func:`_tune_interpreter`."""
 
 
+# -- value types: each raises ArgumentTypeError, which argparse turns into one line, exit 2 --
 def _cases(value: str) -> tuple[int, ...] | None:
     if value == "all":
         return None
     try:
-        return (int(value),)
+        number = int(value)
     except ValueError:
-        raise argparse.ArgumentTypeError("use a case id (1, 2, 3) or 'all'") from None
+        raise argparse.ArgumentTypeError("use a case id (1, 2, 3, ...) or 'all'") from None
+    if number < 1:
+        raise argparse.ArgumentTypeError("case ids start at 1")
+    return (number,)
+
+
+def _ics(value: str) -> tuple[int, ...] | None:
+    if value == "all":
+        return None
+    try:
+        ics = tuple(int(x) for x in value.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError("use IC indexes, e.g. 0,5,10, or 'all'") from None
+    if any(i < 0 for i in ics):
+        raise argparse.ArgumentTypeError("IC indexes start at 0")
+    return ics
+
+
+def _number(low: float, *, inclusive: bool = True) -> Callable[[str], float]:
+    def parse(value: str) -> float:
+        try:
+            number = float(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError("must be a number") from None
+        if not math.isfinite(number) or number < low or (not inclusive and number == low):
+            raise argparse.ArgumentTypeError(f"must be {'>=' if inclusive else '>'} {low:g}")
+        return number
+
+    return parse
+
+
+_positive = _number(0.0, inclusive=False)
+_non_negative = _number(0.0)
+
+
+def _probability(value: str) -> float:
+    number = _non_negative(value)
+    if number > 1.0:
+        raise argparse.ArgumentTypeError("must be a probability in [0, 1]")
+    return number
+
+
+def _integer(low: int) -> Callable[[str], int]:
+    def parse(value: str) -> int:
+        try:
+            number = int(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError("must be an integer") from None
+        if number < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}")
+        return number
+
+    return parse
+
+
+def _port(value: str) -> int:
+    number = _integer(1)(value)
+    if number > 65535:
+        raise argparse.ArgumentTypeError("must be a port, 1 to 65535")
+    return number
+
+
+def _host_port(value: str) -> tuple[str, int]:
+    host, sep, port = value.rpartition(":")
+    if not sep:
+        raise argparse.ArgumentTypeError("use HOST:PORT")
+    return host or "127.0.0.1", _port(port)
+
+
+def _folder(value: str) -> Path:
+    path = Path(value)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{value} exists and is not a folder")
+    return path
+
+
+def _json_target(value: str) -> str:
+    if value != "-" and Path(value).is_dir():
+        raise argparse.ArgumentTypeError(f"{value} is a folder; give a file, or - for stdout")
+    return value
+
+
+def _float_list(value: str) -> tuple[float, ...]:
+    try:
+        numbers = tuple(float(x) for x in value.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError("use comma-separated numbers, e.g. 0,0.1,0.5") from None
+    if not all(math.isfinite(x) and x >= 0 for x in numbers):
+        raise argparse.ArgumentTypeError("every value must be a finite number >= 0")
+    return numbers
+
+
+def _names(choices: tuple[str, ...]) -> Callable[[str], tuple[str, ...]]:
+    def parse(value: str) -> tuple[str, ...]:
+        names = tuple(n for n in value.split(",") if n)
+        unknown = [n for n in names if n not in choices]
+        if unknown or not names:
+            raise argparse.ArgumentTypeError(
+                f"unknown {', '.join(unknown) or 'empty list'}; choose from {', '.join(choices)}"
+            )
+        return names
+
+    return parse
 
 
 def _law_params(value: str) -> dict[str, object]:
@@ -41,65 +158,87 @@ def _law_params(value: str) -> dict[str, object]:
     return params
 
 
-def _positive_int(value: str) -> int:  # used by ``reference``
-    try:
-        number = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError("must be an integer") from None
-    if number < 2:
-        raise argparse.ArgumentTypeError("must be >= 2")
-    return number
+# -- flag groups, one meaning each ---------------------------------------------------------
+def _add_case(p: argparse.ArgumentParser, default: tuple[int, ...] | None) -> None:
+    shown = "all" if default is None else ",".join(map(str, default))
+    p.add_argument(
+        "--case", type=_cases, default=default, help=f"case id, or all (default {shown})"
+    )
 
 
-def _float_list(value: str) -> tuple[float, ...]:
-    try:
-        return tuple(float(x) for x in value.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError("use comma-separated numbers, e.g. 0,0.1,0.5") from None
+def _add_ics(p: argparse.ArgumentParser, default: tuple[int, ...] | None) -> None:
+    shown = "all" if default is None else ",".join(map(str, default))
+    p.add_argument(
+        "--ics", type=_ics, default=default, help=f"IC indexes, e.g. 0,5,10, or all ({shown})"
+    )
 
 
-def _int_list(value: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(x) for x in value.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError("use comma-separated integers, e.g. 0,5,10") from None
+def _add_scenario(p: argparse.ArgumentParser, what: str = "scenario") -> None:
+    p.add_argument("--scenario", type=Path, help=f"{what} TOML (default: the paper's)")
 
 
-def _sections(value: str) -> tuple[str, ...]:
-    from pdg.fault_sweep import SECTIONS
-
-    names = tuple(value.split(","))
-    unknown = [n for n in names if n not in SECTIONS]
-    if unknown:
-        raise argparse.ArgumentTypeError(f"unknown {unknown}; choose from {list(SECTIONS)}")
-    return names
+def _add_seed(p: argparse.ArgumentParser, what: str = "disturbance and fault") -> None:
+    p.add_argument("--seed", type=_integer(0), default=0, help=f"{what} seed (default 0)")
 
 
-def _add_simulation_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--case", type=_cases, default=None, help="1, 2, 3 or all (default all)")
-    p.add_argument("--scenario", type=Path, help="scenario TOML (default: the paper's)")
-    p.add_argument("--seed", type=int, default=0, help="disturbance seed (default 0)")
+def _add_json(p: argparse.ArgumentParser, what: str = "records") -> None:
+    p.add_argument(
+        "--json",
+        dest="json_path",
+        type=_json_target,
+        metavar="FILE",
+        help=f"write {what} to FILE, or - for stdout (the tables then go to stderr)",
+    )
 
 
-def _host_port(value: str) -> tuple[str, int]:
-    host, _, port = value.rpartition(":")
-    try:
-        return host or "127.0.0.1", int(port)
-    except ValueError:
-        raise argparse.ArgumentTypeError("use HOST:PORT") from None
+def _add_plots(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plots", type=_folder, metavar="DIR", help="write the figures as PNG into DIR")
 
 
-def _add_link_args(p: argparse.ArgumentParser) -> None:
+def _add_out(p: argparse.ArgumentParser, default: str) -> None:
+    p.add_argument(
+        "--out",
+        type=_folder,
+        default=Path(default),
+        metavar="DIR",
+        help=f"output folder (default {default})",
+    )
+
+
+def _add_law(p: argparse.ArgumentParser) -> None:
+    from service.guidance import DEFAULT_LAW, LAWS
+
+    p.add_argument(
+        "--law", default=DEFAULT_LAW, choices=sorted(LAWS), help=f"guidance law ({DEFAULT_LAW})"
+    )
+
+
+def _add_quiet(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _add_link(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("link (default: zenoh peer mode on loopback, no router)")
-    g.add_argument("--transport", choices=("zenoh", "udp"), default="zenoh")
-    g.add_argument("--zenoh-config", type=Path, help="a zenoh JSON5 configuration file")
-    g.add_argument("--zenoh-mode", choices=("peer", "client", "router"), default="peer")
+    g.add_argument("--transport", choices=("zenoh", "udp"), default="zenoh", help="(zenoh)")
+    g.add_argument("--zenoh-config", type=Path, metavar="FILE", help="a zenoh JSON5 config")
+    g.add_argument(
+        "--zenoh-mode", choices=("peer", "client", "router"), default="peer", help="(peer)"
+    )
     g.add_argument("--listen", action="append", default=[], help="zenoh endpoint, repeatable")
     g.add_argument("--connect", action="append", default=[], help="zenoh endpoint, repeatable")
-    g.add_argument("--port", type=int, default=7448, help="embedded loopback port (7448)")
-    g.add_argument("--udp-service", type=_host_port, default=("127.0.0.1", 14600))
+    g.add_argument("--port", type=_port, default=7448, help="embedded loopback port (7448)")
     g.add_argument(
-        "--key-file", type=Path, help="MAVLink 2 signing key (hex, see keygen); or PDG_MAVLINK_KEY"
+        "--udp-service",
+        type=_host_port,
+        default=("127.0.0.1", 14600),
+        metavar="HOST:PORT",
+        help="the service's UDP endpoint (127.0.0.1:14600)",
+    )
+    g.add_argument(
+        "--key-file",
+        type=Path,
+        metavar="FILE",
+        help="MAVLink 2 signing key (hex, see keygen); or PDG_MAVLINK_KEY",
     )
     g.add_argument(
         "--insecure-no-signing",
@@ -108,11 +247,11 @@ def _add_link_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _add_fault_args(p: argparse.ArgumentParser) -> None:
+def _add_faults(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("link faults (seeded by --seed; default: none)")
-    g.add_argument("--loss", type=float, metavar="P", help="frame loss probability, both ways")
-    g.add_argument("--latency-ms", type=float, metavar="X", help="one-way delay, both ways")
-    g.add_argument("--jitter-ms", type=float, metavar="Y", help="uniform +-jitter on the delay")
+    g.add_argument("--loss", type=_probability, metavar="P", help="frame loss probability")
+    g.add_argument("--latency-ms", type=_non_negative, metavar="X", help="one-way delay")
+    g.add_argument("--jitter-ms", type=_non_negative, metavar="Y", help="+-jitter on the delay")
     g.add_argument(
         "--faults",
         type=Path,
@@ -121,33 +260,234 @@ def _add_fault_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _fault_options(args: argparse.Namespace) -> dict[str, object]:
-    """``uplink_faults``/``downlink_faults`` for :class:`LinkOptions` from the fault flags."""
+def _add_flight(p: argparse.ArgumentParser) -> None:
+    """What ``vehicle`` and ``demo`` share: which descents, how they are clocked, where to."""
+    _add_case(p, (1,))
+    _add_ics(p, None)
+    _add_scenario(p)
+    _add_seed(p)
+    p.add_argument(
+        "--mode", choices=("lockstep", "realtime"), default="lockstep", help="(lockstep)"
+    )
+    p.add_argument("--speed", type=_positive, default=1.0, help="realtime speed factor (1)")
+
+
+# -- the parser ----------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pdg",
+        description="Mars powered-descent guidance over MAVLink. Benchmarks and experiments: "
+        "pdg lab --help.",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser(
+        "simulate",
+        help="closed loop in-process, no network",
+        description="Fly the scenario's initial conditions in-process. " + LANDED_HELP,
+    )
+    _add_case(p, None)
+    _add_scenario(p)
+    _add_seed(p, "disturbance")
+    _add_law(p)
+    p.add_argument("--law-params", type=_law_params, default={}, help="JSON gain overrides")
+    p.add_argument("--no-disturbance", action="store_true", help="turn the disturbance off")
+    _add_json(p)
+    _add_plots(p)
+    _add_quiet(p)
+    p.add_argument(
+        "--fuel-ratio",
+        action="store_true",
+        help="add fuel / fuel-optimal fuel per IC (solves the reference; needs pdg[convex])",
+    )
+
+    p = sub.add_parser("demo", help="service + one vehicle per IC over zenoh, no set-up needed")
+    _add_flight(p)
+    _add_law(p)
+    p.add_argument("--transport", choices=("zenoh", "udp"), default="zenoh", help="(zenoh)")
+    _add_out(p, "out/demo")
+    _add_plots(p)
+    _add_faults(p)
+
+    p = sub.add_parser("service", help="the guidance service (long-lived)")
+    p.add_argument("--config", type=Path, metavar="FILE", help="service TOML: law per vehicle")
+    p.add_argument("--stats", type=Path, metavar="FILE", help="write counters as JSON on exit")
+    _add_link(p)
+
+    p = sub.add_parser("vehicle", help="SITL landers, one per IC, as one fleet in one process")
+    _add_flight(p)
+    _add_out(p, "out/vehicle")
+    p.add_argument("--name", default="lander", help="vehicle name prefix (lander)")
+    p.add_argument(
+        "--lockstep-timeout", type=_positive, default=1.0, help="seconds per setpoint (1)"
+    )
+    p.add_argument("--hold", type=_non_negative, default=0.5, help="failsafe hold [s] (0.5)")
+    p.add_argument(
+        "--start-timeout", type=_positive, default=30.0, help="wait for the service [s] (30)"
+    )
+    p.add_argument(
+        "--gcs-udp",
+        type=_host_port,
+        metavar="HOST:PORT",
+        help="stream telemetry to a ground tool (MAVProxy, QGC, MAVSDK): IC i to PORT + i",
+    )
+    _add_link(p)
+    _add_faults(p)
+
+    p = sub.add_parser(
+        "reference",
+        help="fuel-optimal reference per IC (convex SOCP, disturbance off)",
+        description="Solve the fuel-optimal descent for each IC by lossless convexification "
+        "(cvxpy + Clarabel) and re-fly its thrust open loop with the disturbance off.",
+    )
+    _add_case(p, None)
+    _add_scenario(p)
+    _add_json(p)
+    p.add_argument("--nodes", type=_integer(2), help="SOCP intervals (default tf / dt)")
+    p.add_argument("--iterations", type=_integer(1), default=3, help="box linearisations (3)")
+    p.add_argument("--lower-bound", action="store_true", help="also solve the certified bound")
+    _add_quiet(p)
+
+    p = sub.add_parser(
+        "campaign",
+        help="Monte Carlo campaign over dispersed descents, in parallel",
+        description="Fly one law over randomly dispersed initial states, vehicles and "
+        "disturbances (sim_vehicle.dispersion); draws whose fuel-optimal reference is "
+        "infeasible are excluded from the landed rate. " + LANDED_HELP,
+    )
+    _add_law(p)
+    p.add_argument("--draws", type=_integer(1), default=1000, help="number of draws (1000)")
+    _add_seed(p, "campaign")
+    p.add_argument("--workers", type=_integer(1), help="worker processes (default: CPU count)")
+    _add_json(p, "the summary and records")
+    _add_plots(p)
+    p.add_argument("--no-reference", action="store_true", help="skip the fuel-optimal SOCP")
+    p.add_argument(
+        "--reference-nodes",
+        type=_integer(2),
+        help="SOCP intervals of the first solve (default 50; checked at 2x, refined at 500)",
+    )
+    _add_scenario(p, "base scenario")
+    _add_quiet(p)
+
+    from sim_vehicle.fault_sweep import SECTIONS as FAULT_SECTIONS
+
+    p = sub.add_parser("faults", help="link-fault sweep: loss x latency, outages, restart")
+    _add_case(p, (1,))
+    _add_ics(p, (0, 5, 10, 15, 19))
+    _add_scenario(p)
+    _add_seed(p)
+    _add_law(p)
+    p.add_argument("--speed", type=_positive, default=1.0, help="realtime speed factor (1)")
+    p.add_argument(
+        "--sections",
+        type=_names(tuple(FAULT_SECTIONS)),
+        default=None,
+        help=f"which: {','.join(FAULT_SECTIONS)} (default all)",
+    )
+    p.add_argument("--losses", type=_float_list, help="loss grid (0,0.1,0.2,0.3,0.5)")
+    p.add_argument("--latencies-ms", type=_float_list, help="latency grid (0,50,100,200)")
+    p.add_argument("--outages-s", type=_float_list, help="outage lengths (0.5,1,2,5)")
+    p.add_argument("--restart-at-s", type=_non_negative, default=25.0, help="restart time (25)")
+    _add_out(p, "out/faults")
+    _add_json(p, "the report")
+    _add_plots(p)
+    p.add_argument("--no-fuel-ratio", action="store_true", help="skip the reference solves")
+
+    p = sub.add_parser("keygen", help="write a new MAVLink 2 signing key (hex) to FILE")
+    p.add_argument("file", type=Path, help="key file to create (mode 0600; never overwritten)")
+
+    lab = sub.add_parser(
+        "lab",
+        help="benchmarks and experiments: bench, capacity, floor, fuzz, compare, reproduce",
+        description="The lab: measurements of the product, built on its public entries.",
+    )
+    _build_lab(lab.add_subparsers(dest="lab_command", required=True, metavar="EXPERIMENT"))
+    return parser
+
+
+def _build_lab(sub: Any) -> None:
+    from lab.bench import SECTIONS as BENCH_SECTIONS
+
+    p = sub.add_parser(
+        "bench", help="benchmarks: guidance, round trips, lockstep, campaign, capacity, faults"
+    )
+    p.add_argument(
+        "--sections",
+        type=_names(tuple(BENCH_SECTIONS)),
+        default=(),
+        help=f"which: {','.join(BENCH_SECTIONS)} (default all)",
+    )
+    p.add_argument("--quick", action="store_true", help="small samples (tests), noisy figures")
+    p.add_argument("--steps", type=_integer(1), help="guidance steps per law (2000)")
+    _add_out(p, "out/bench")
+    _add_json(p, "the results (default OUT/bench.json)")
+    p.add_argument("--fault-sweep", type=Path, metavar="FILE", help="a pdg faults JSON to report")
+
+    p = sub.add_parser(
+        "capacity", help="most replayed vehicles one service answers at 10 Hz, p99 < 20 ms"
+    )
+    p.add_argument("--max", dest="max_n", type=_integer(1), default=4000, help="largest N")
+    p.add_argument("--start", dest="start_n", type=_integer(1), default=100, help="first N")
+    p.add_argument("--window-s", type=_positive, default=10.0, help="measured seconds per N")
+    p.add_argument("--transport", choices=("zenoh", "udp"), default="zenoh", help="(zenoh)")
+    _add_json(p, "every N tried")
+
+    p = sub.add_parser(
+        "floor", help="the transport's own cost: an echo on the service endpoint at N vehicles"
+    )
+    p.add_argument("--transport", choices=("zenoh", "udp"), default="zenoh", help="(zenoh)")
+    p.add_argument("--window-s", type=_positive, default=8.0, help="measured seconds per N")
+    _add_json(p, "the rows")
+
+    p = sub.add_parser("fuzz", help="hostile input against the service's and vehicle's decoders")
+    p.add_argument("--count", type=_integer(1), default=100_000, help="inputs per decoder")
+    _add_seed(p, "mutation")
+    _add_json(p, "the report")
+
+    for name, what in (
+        ("compare", "comparison.md: every law against the fuel optimum"),
+        ("reproduce", "reproduction.md: the paper's claims against what is measured"),
+    ):
+        p = sub.add_parser(name, help=f"write {what}")
+        p.add_argument(
+            "--out",
+            type=_folder,
+            required=True,
+            metavar="DIR",
+            help="folder for the page and its figures (e.g. docs to refresh the docs)",
+        )
+        _add_seed(p, "disturbance")
+
+
+# -- dispatch ------------------------------------------------------------------------------
+def _fault_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``uplink_faults``/``downlink_faults`` from the fault flags (over ``--faults FILE``)."""
     from dataclasses import replace
 
-    from pdg.errors import ConfigError
+    from pdg_errors import ConfigError
     from protocol.faults import LinkFaults, load_link_faults
 
-    path = getattr(args, "faults", None)
-    up, down = load_link_faults(path) if path is not None else (None, None)
+    up, down = load_link_faults(args.faults) if args.faults is not None else (None, None)
     flags = {
-        "bernoulli_loss": ("--loss", getattr(args, "loss", None), 1.0),
-        "delay_s": ("--latency-ms", getattr(args, "latency_ms", None), 1e-3),
-        "jitter_s": ("--jitter-ms", getattr(args, "jitter_ms", None), 1e-3),
+        "bernoulli_loss": ("--loss", args.loss, 1.0),
+        "delay_s": ("--latency-ms", args.latency_ms, 1e-3),
+        "jitter_s": ("--jitter-ms", args.jitter_ms, 1e-3),
     }
     given = {k: value * scale for k, (_, value, scale) in flags.items() if value is not None}
     if given:
         try:
             up, down = (replace(f or LinkFaults(), **given) for f in (up, down))
         except ConfigError as err:
-            raise ConfigError(flags[err.field][0], str(err).split(": ", 1)[-1]) from None
+            raise ConfigError(flags[err.field][0], err.message) from None
     return {"uplink_faults": up, "downlink_faults": down}
 
 
-def _link_options(args: argparse.Namespace) -> object:
-    """The link flags as :class:`LinkOptions`; refuses (``signing_key``) when signing is on and
-    no key is configured, before anything is opened."""
-    from pdg.links import LinkOptions
+def _link_options(args: argparse.Namespace) -> Any:
+    """The link flags as :class:`~protocol.links.LinkOptions`; refuses (``signing_key``) when
+    signing is on and no key is configured, before anything is opened."""
+    from protocol.links import LinkOptions
 
     options = LinkOptions(
         transport=args.transport,
@@ -159,7 +499,7 @@ def _link_options(args: argparse.Namespace) -> object:
         udp_service=args.udp_service,
         key_file=args.key_file,
         no_signing=args.insecure_no_signing,
-        **_fault_options(args),  # type: ignore[arg-type]
+        **(_fault_options(args) if hasattr(args, "loss") else {}),
     )
     if options.key() is None:
         logging.getLogger("pdg").warning(
@@ -168,381 +508,268 @@ def _link_options(args: argparse.Namespace) -> object:
     return options
 
 
-def _add_vehicle_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--case", type=int, default=1, help="case id (default 1)")
-    p.add_argument("--scenario", type=Path, help="scenario TOML (default: the paper's)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
-    p.add_argument("--speed", type=float, default=1.0, help="realtime speed factor")
-    p.add_argument("--out", type=Path, help="output folder")
+def _stop_event() -> threading.Event:
+    from service.app import stop_on_signals
+
+    stop = threading.Event()
+    stop_on_signals(stop)
+    return stop
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from service.guidance import DEFAULT_LAW, LAWS
+def _simulate(args: argparse.Namespace) -> int:
+    from sim_vehicle.simulate import SimulateConfig, run
 
-    parser = argparse.ArgumentParser(prog="pdg", description="Mars powered-descent guidance")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    p = sub.add_parser(
-        "simulate",
-        help="closed loop in-process, no network",
-        description="Fly the scenario's initial conditions in-process. " + LANDED_HELP,
-    )
-    _add_simulation_args(p)
-    p.add_argument("--law", default=DEFAULT_LAW, choices=sorted(LAWS), help="guidance law")
-    p.add_argument("--law-params", type=_law_params, default={}, help="JSON overrides")
-    p.add_argument("--no-disturbance", action="store_true", help="turn the disturbance off")
-    p.add_argument("--json", dest="json_path", help="write records to FILE, or - for stdout")
-    p.add_argument("--plots", type=Path, help="write the figure set as PNG into DIR")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    p.add_argument(
-        "--fuel-ratio",
-        action="store_true",
-        help="add fuel / fuel-optimal fuel per IC (solves the reference; needs pdg[convex])",
+    return run(
+        SimulateConfig(
+            law=args.law,
+            cases=args.case,
+            scenario_path=args.scenario,
+            seed=args.seed,
+            disturbance=not args.no_disturbance,
+            law_params=args.law_params,
+            json_path=args.json_path,
+            plots_dir=args.plots,
+            quiet=args.quiet,
+            fuel_ratio=args.fuel_ratio,
+        )
     )
 
-    p = sub.add_parser("service", help="the guidance service (long-lived)")
-    p.add_argument("--config", type=Path, help="service TOML: which law flies which vehicle")
-    p.add_argument("--stats", type=Path, help="write counters as JSON here on exit")
-    _add_link_args(p)
 
-    p = sub.add_parser("vehicle", help="SITL landers, one per IC, as threads of one process")
-    _add_vehicle_args(p)
-    p.add_argument("--ic", default="all", help="IC index, comma list, or all")
-    p.add_argument("--name", default="lander", help="vehicle name prefix")
-    p.add_argument("--lockstep-timeout", type=float, default=1.0, help="seconds per setpoint")
-    p.add_argument("--hold", type=float, default=0.5, help="failsafe hold time [s]")
-    p.add_argument("--start-timeout", type=float, default=30.0, help="wait for the service [s]")
-    p.add_argument(
-        "--gcs-udp",
-        type=_host_port,
-        metavar="HOST:PORT",
-        help="stream telemetry to a ground tool (MAVProxy, QGC, MAVSDK): IC i to PORT + i",
-    )
-    _add_link_args(p)
-    _add_fault_args(p)
+def _demo(args: argparse.Namespace) -> int:
+    from sim_vehicle.app import VehicleRunConfig
+    from sim_vehicle.demo import DemoConfig, run
 
-    p = sub.add_parser("demo", help="service + one vehicle per IC over zenoh, no set-up needed")
-    _add_vehicle_args(p)
-    p.add_argument("--law", default=DEFAULT_LAW, choices=sorted(LAWS))
-    p.add_argument("--transport", choices=("zenoh", "udp"), default="zenoh")
-    p.add_argument("--no-plots", action="store_true")
-    _add_fault_args(p)
+    return run(
+        DemoConfig(
+            cases=args.case,
+            law=args.law,
+            seed=args.seed,
+            mode=args.mode,
+            speed=args.speed,
+            transport=args.transport,
+            scenario_path=args.scenario,
+            out_dir=args.out,
+            plots_dir=args.plots,
+            vehicle=VehicleRunConfig(ics=args.ics),
+            **_fault_options(args),
+        )
+    )
 
-    p = sub.add_parser("faults", help="link-fault sweep: loss x latency, outages, restart")
-    p.add_argument("--case", type=int, default=1, help="case id (default 1)")
-    p.add_argument("--ics", type=_int_list, default=(0, 5, 10, 15, 19), help="e.g. 0,5,10")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--law", default=DEFAULT_LAW, choices=sorted(LAWS))
-    p.add_argument("--speed", type=float, default=1.0, help="realtime speed factor")
-    p.add_argument("--sections", type=_sections, default=None, help="grid,outages,restart")
-    p.add_argument("--losses", type=_float_list, default=None, help="default 0,0.1,0.2,0.3,0.5")
-    p.add_argument("--latencies-ms", type=_float_list, default=None, help="default 0,50,100,200")
-    p.add_argument("--outages-s", type=_float_list, default=None, help="default 0.5,1,2,5")
-    p.add_argument("--restart-at-s", type=float, default=25.0)
-    p.add_argument("--out", type=Path, default=Path("out/faults"))
-    p.add_argument("--json", type=Path, help="write the report here too")
-    p.add_argument("--no-plots", action="store_true")
-    p.add_argument("--no-fuel-ratio", action="store_true", help="skip the reference solves")
 
-    p = sub.add_parser("fuzz", help="hostile input against the service's and vehicle's decoders")
-    p.add_argument("--count", type=int, default=100_000, help="hostile inputs per decoder")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", type=Path, help="write the report here too")
+def _service(args: argparse.Namespace) -> int:
+    from service.app import ServiceRunConfig, run
 
-    p = sub.add_parser("compare", help="write docs/comparison.md: every law vs the fuel optimum")
-    p.add_argument("--out", type=Path, default=Path("docs"), help="docs folder (default docs)")
-    p.add_argument("--seed", type=int, default=0)
+    stats = run(ServiceRunConfig(args.config, _link_options(args), args.stats), _stop_event())
+    print(json.dumps(stats.as_dict(), indent=1), file=sys.stderr)
+    return 0
 
-    p = sub.add_parser("reproduce", help="write docs/reproduction.md: paper claims vs measured")
-    p.add_argument("--out", type=Path, default=Path("docs"), help="docs folder (default docs)")
-    p.add_argument("--seed", type=int, default=0)
 
-    # --- reference: fuel-optimal SOCP per IC (needs the convex extra) ---
-    p = sub.add_parser(
-        "reference",
-        help="fuel-optimal reference per IC (convex SOCP, disturbance off)",
-        description="Solve the fuel-optimal descent for each IC by lossless convexification "
-        "(cvxpy + Clarabel) and re-fly its thrust open loop with the disturbance off.",
-    )
-    p.add_argument("--case", type=_cases, default=None, help="1, 2, 3 or all (default all)")
-    p.add_argument("--scenario", type=Path, help="scenario TOML (default: the paper's)")
-    p.add_argument("--json", dest="json_path", help="write records to FILE, or - for stdout")
-    p.add_argument("--nodes", type=_positive_int, help="SOCP intervals (default tf / dt)")
-    p.add_argument("--iterations", type=_positive_int, default=3, help="box linearisations")
-    p.add_argument("--lower-bound", action="store_true", help="also solve the certified bound")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    # --- end reference ---
+def _vehicle(args: argparse.Namespace) -> int:
+    from sim_vehicle.app import VehicleRunConfig, per_case, run
 
-    # --- campaign: Monte Carlo over dispersed ICs, vehicles and disturbances ---
-    p = sub.add_parser(
-        "campaign",
-        help="Monte Carlo campaign over dispersed descents, in parallel",
-        description="Fly one law over randomly dispersed initial states, vehicles and "
-        "disturbances (sim_vehicle.dispersion); draws whose fuel-optimal reference is "
-        "infeasible are excluded from the landed rate. " + LANDED_HELP,
+    config = VehicleRunConfig(
+        scenario_path=args.scenario,
+        ics=args.ics,
+        seed=args.seed,
+        mode=args.mode,
+        speed=args.speed,
+        lockstep_timeout_s=args.lockstep_timeout,
+        start_timeout_s=args.start_timeout,
+        hold_s=args.hold,
+        name_prefix=args.name,
+        out_dir=args.out,
+        link=_link_options(args),
+        gcs_udp=args.gcs_udp,
     )
-    p.add_argument("--law", default=DEFAULT_LAW, choices=sorted(LAWS), help="guidance law")
-    p.add_argument("--draws", type=int, default=1000, help="number of draws (default 1000)")
-    p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
-    p.add_argument("--workers", type=int, help="worker processes (default: CPU count)")
-    p.add_argument("--json", dest="json_path", help="write summary+records to FILE, or -")
-    p.add_argument("--plots", type=Path, help="write histograms and a scatter as PNG into DIR")
-    p.add_argument("--no-reference", action="store_true", help="skip the fuel-optimal SOCP")
-    p.add_argument(
-        "--reference-nodes",
-        type=_positive_int,
-        help="SOCP intervals of the first solve (default 50; checked at 2x, refined at 500)",
-    )
-    p.add_argument("--scenario", type=Path, help="base scenario TOML (default: the paper's)")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    # --- end campaign ---
+    return run(per_case(config, args.case), _stop_event())
 
-    p = sub.add_parser("keygen", help="write a new MAVLink 2 signing key (hex) to FILE")
-    p.add_argument("file", type=Path, help="key file to create (mode 0600; never overwritten)")
 
-    p = sub.add_parser(
-        "capacity",
-        help="fleet capacity: most replayed vehicles one service answers at 10 Hz, p99 < 20 ms",
-    )
-    p.add_argument("--max", dest="max_n", type=int, default=4000, help="largest N to try")
-    p.add_argument("--start", dest="start_n", type=int, default=100, help="first N (doubled)")
-    p.add_argument("--window-s", type=float, default=10.0, help="measured seconds per N")
-    p.add_argument(
-        "--transport",
-        choices=("zenoh", "udp"),
-        default="zenoh",
-        help="zenoh (embedded peer, a publisher per vehicle) or UDP (a socket per vehicle)",
-    )
-    p.add_argument(
-        "--floor",
-        action="store_true",
-        help="instead: the transport's own cost, an echo on the service endpoint at N = 250, "
-        "500, 1000",
-    )
-    p.add_argument("--json", dest="json_path", type=Path, help="write every N tried here")
+def _reference(args: argparse.Namespace) -> int:
+    from sim_vehicle.reference import ReferenceConfig, run
 
-    p = sub.add_parser(
-        "bench",
-        help="benchmarks: guidance, round trips, lockstep, campaign; JSON and a markdown report",
+    return run(
+        ReferenceConfig(
+            cases=args.case,
+            scenario_path=args.scenario,
+            json_path=args.json_path,
+            nodes=args.nodes,
+            iterations=args.iterations,
+            lower_bound=args.lower_bound,
+            quiet=args.quiet,
+        )
     )
-    p.add_argument(
-        "--only",
-        default="",
-        metavar="A,B",
-        help="sections to run: guidance, roundtrip, lockstep, campaign, capacity, faults "
-        "(default all)",
+
+
+def _campaign(args: argparse.Namespace) -> int:
+    from sim_vehicle.campaign import REFERENCE_NODES, CampaignConfig, run
+
+    return run(
+        CampaignConfig(
+            law=args.law,
+            draws=args.draws,
+            seed=args.seed,
+            workers=args.workers,
+            json_path=args.json_path,
+            plots_dir=args.plots,
+            reference=not args.no_reference,
+            reference_nodes=args.reference_nodes or REFERENCE_NODES,
+            scenario_path=args.scenario,
+            quiet=args.quiet,
+        )
     )
-    p.add_argument("--quick", action="store_true", help="small samples (tests), noisy figures")
-    p.add_argument("--steps", type=int, help="guidance steps per law (default 2000)")
-    p.add_argument(
-        "--json",
-        dest="json_path",
-        default="out/bench/bench.json",
-        help="write results to FILE, or - for stdout (default out/bench/bench.json)",
+
+
+def _faults(args: argparse.Namespace) -> int:
+    from sim_vehicle.fault_sweep import SweepConfig, run
+
+    given = {
+        "losses": args.losses,
+        "latencies_ms": args.latencies_ms,
+        "outage_durations_s": args.outages_s,
+        "sections": args.sections,
+    }
+    sweep = SweepConfig(
+        cases=args.case,
+        ics=args.ics,
+        seed=args.seed,
+        law=args.law,
+        speed=args.speed,
+        restart_at_s=args.restart_at_s,
+        scenario_path=args.scenario,
+        out_dir=args.out,
+        plots_dir=args.plots,
+        fuel_ratio=not args.no_fuel_ratio,
+        **{k: v for k, v in given.items() if v is not None},
     )
-    p.add_argument(
-        "--markdown",
-        type=Path,
-        default=Path("out/bench/bench.md"),
-        help="write the report to FILE (default out/bench/bench.md)",
+    return run(sweep, args.json_path)
+
+
+def _keygen(args: argparse.Namespace) -> int:
+    from protocol.keyfile import run
+
+    return run(args.file)
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from lab.bench import BenchConfig, run
+
+    return run(
+        BenchConfig(
+            sections=args.sections,
+            quick=args.quick,
+            steps=args.steps,
+            out_dir=args.out,
+            json_path=args.json_path,
+            fault_sweep=args.fault_sweep,
+        )
     )
-    p.add_argument("--fault-sweep", type=Path, metavar="FILE", help="a pdg faults JSON to report")
-    return parser
+
+
+def _capacity(args: argparse.Namespace) -> int:
+    from lab.capacity import CapacityConfig, run
+
+    return run(
+        CapacityConfig(
+            max_n=args.max_n,
+            start_n=args.start_n,
+            window_s=args.window_s,
+            transport=args.transport,
+            json_path=args.json_path,
+        )
+    )
+
+
+def _floor(args: argparse.Namespace) -> int:
+    from lab.transport_floor import FloorConfig, run
+
+    return run(args.transport, FloorConfig(window_s=args.window_s), args.json_path)
+
+
+def _fuzz(args: argparse.Namespace) -> int:
+    from lab.fuzz import FuzzConfig, run
+
+    return run(FuzzConfig(count=args.count, seed=args.seed, json_path=args.json_path))
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from lab.compare import CompareConfig, run
+
+    return run(CompareConfig(out_dir=args.out, seed=args.seed))
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from lab.reproduce import ReproduceConfig, run
+
+    return run(ReproduceConfig(out_dir=args.out, seed=args.seed))
+
+
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "simulate": _simulate,
+    "demo": _demo,
+    "service": _service,
+    "vehicle": _vehicle,
+    "reference": _reference,
+    "campaign": _campaign,
+    "faults": _faults,
+    "keygen": _keygen,
+    "bench": _bench,
+    "capacity": _capacity,
+    "floor": _floor,
+    "fuzz": _fuzz,
+    "compare": _compare,
+    "reproduce": _reproduce,
+}
+
+
+def _tune_interpreter() -> None:
+    """For loops paced by the wall clock: zenoh delivers each sample on its own thread, which
+    must take the GIL, and the default 5 ms switch interval would add up to 5 ms per frame
+    under load; a full collection of the start-up heap (numpy, zenoh, the generated dialect)
+    stalls the loop for tens of ms, so start-up's objects are frozen out of the collector and
+    the young generation is collected less often."""
+    sys.setswitchinterval(2e-4)
+    gc.freeze()
+    gc.set_threshold(50_000, 20, 100)
+
+
+def _log_to(args: argparse.Namespace, name: str) -> None:
+    """Warnings on the terminal (everything with -v; the long-lived service logs INFO, its
+    stderr being its log); INFO and up also into ``OUT/pdg.log`` where the command has an
+    output folder."""
+    console = logging.INFO if name == "service" else logging.WARNING
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else console,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    out = getattr(args, "out", None)
+    if isinstance(out, Path):
+        out.mkdir(parents=True, exist_ok=True)
+        handler = logging.FileHandler(out / "pdg.log")
+        handler.setLevel(logging.DEBUG if args.verbose else logging.INFO)
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        root = logging.getLogger()
+        root.addHandler(handler)
+        root.setLevel(min(root.level, handler.level))
+        for h in root.handlers[:-1]:
+            h.setLevel(logging.DEBUG if args.verbose else console)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    # zenoh delivers each sample on its own thread, which must take the GIL: the default 5 ms
-    # switch interval would add up to 5 ms of latency per frame under load.
-    sys.setswitchinterval(2e-4)
-    # A full collection of the start-up heap (numpy, zenoh, the generated dialect) stalls the
-    # loop for tens of ms, which at speed 10 is several control samples: keep what start-up
-    # made out of the collector and collect the young generation less often.
-    gc.freeze()
-    gc.set_threshold(50_000, 20, 100)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO)
+    name = args.lab_command if args.command == "lab" else args.command
+    if name in REALTIME_COMMANDS:
+        _tune_interpreter()
+    label = f"pdg lab {name}" if args.command == "lab" else f"pdg {name}"
     try:
-        if args.command == "simulate":
-            from pdg.simulate import SimulateConfig, run
-
-            return run(
-                SimulateConfig(
-                    law=args.law,
-                    cases=args.case,
-                    scenario_path=args.scenario,
-                    seed=args.seed,
-                    disturbance=not args.no_disturbance,
-                    law_params=args.law_params,
-                    json_path=args.json_path,
-                    plots_dir=args.plots,
-                    quiet=args.quiet,
-                    fuel_ratio=args.fuel_ratio,
-                )
-            )
-        if args.command == "service":
-            from pdg.service_cmd import ServiceRunConfig
-            from pdg.service_cmd import run as run_service
-
-            return run_service(
-                ServiceRunConfig(args.config, _link_options(args), args.stats)  # type: ignore[arg-type]
-            )
-        if args.command == "vehicle":
-            from pdg.vehicle_cmd import VehicleRunConfig
-            from pdg.vehicle_cmd import run as run_vehicle
-
-            ics = None if args.ic == "all" else tuple(int(i) for i in args.ic.split(","))
-            return run_vehicle(
-                VehicleRunConfig(
-                    scenario_path=args.scenario,
-                    case_id=args.case,
-                    ics=ics,
-                    seed=args.seed,
-                    mode=args.mode,
-                    speed=args.speed,
-                    lockstep_timeout_s=args.lockstep_timeout,
-                    start_timeout_s=args.start_timeout,
-                    hold_s=args.hold,
-                    name_prefix=args.name,
-                    out_dir=args.out or Path("out/vehicle"),
-                    link=_link_options(args),  # type: ignore[arg-type]
-                    gcs_udp=args.gcs_udp,
-                )
-            )
-        if args.command == "demo":
-            from pdg.demo import DemoConfig
-            from pdg.demo import run as run_demo
-
-            return run_demo(
-                DemoConfig(
-                    case_id=args.case,
-                    law=args.law,
-                    seed=args.seed,
-                    mode=args.mode,
-                    speed=args.speed,
-                    transport=args.transport,
-                    scenario_path=args.scenario,
-                    out_dir=args.out or Path("out/demo"),
-                    plots=not args.no_plots,
-                    **_fault_options(args),  # type: ignore[arg-type]
-                )
-            )
-        if args.command == "faults":
-            from pdg.fault_sweep import SweepConfig
-            from pdg.fault_sweep import run as run_faults
-
-            given = {
-                "losses": args.losses,
-                "latencies_ms": args.latencies_ms,
-                "outage_durations_s": args.outages_s,
-                "sections": args.sections,
-            }
-            sweep = SweepConfig(
-                case_id=args.case,
-                ics=args.ics,
-                seed=args.seed,
-                law=args.law,
-                speed=args.speed,
-                restart_at_s=args.restart_at_s,
-                out_dir=args.out,
-                plots=not args.no_plots,
-                fuel_ratio=not args.no_fuel_ratio,
-                **{k: v for k, v in given.items() if v is not None},
-            )
-            return run_faults(sweep, args.json)
-        if args.command == "fuzz":
-            from pdg.fuzz import FuzzConfig
-            from pdg.fuzz import run as run_fuzz
-
-            return run_fuzz(FuzzConfig(count=args.count, seed=args.seed, json_path=args.json))
-        if args.command == "compare":
-            from pdg.compare import CompareConfig
-            from pdg.compare import run as run_compare
-
-            return run_compare(CompareConfig(out_dir=args.out, seed=args.seed))
-        if args.command == "reproduce":
-            from pdg.reproduce import ReproduceConfig
-            from pdg.reproduce import run as run_reproduce
-
-            return run_reproduce(ReproduceConfig(out_dir=args.out, seed=args.seed))
-        # --- reference ---
-        if args.command == "reference":
-            from pdg.reference import ReferenceConfig
-            from pdg.reference import run as run_reference
-
-            return run_reference(
-                ReferenceConfig(
-                    cases=args.case,
-                    scenario_path=args.scenario,
-                    json_path=args.json_path,
-                    nodes=args.nodes,
-                    iterations=args.iterations,
-                    lower_bound=args.lower_bound,
-                    quiet=args.quiet,
-                )
-            )
-        # --- end reference ---
-        # --- campaign ---
-        if args.command == "campaign":
-            from pdg.campaign import REFERENCE_NODES, CampaignConfig
-            from pdg.campaign import run as run_campaign
-
-            return run_campaign(
-                CampaignConfig(
-                    law=args.law,
-                    draws=args.draws,
-                    seed=args.seed,
-                    workers=args.workers,
-                    json_path=args.json_path,
-                    plots_dir=args.plots,
-                    reference=not args.no_reference,
-                    reference_nodes=args.reference_nodes or REFERENCE_NODES,
-                    scenario_path=args.scenario,
-                    quiet=args.quiet,
-                )
-            )
-        # --- end campaign ---
-        if args.command == "keygen":
-            from pdg.keygen import run as run_keygen
-
-            return run_keygen(args.file)
-        if args.command == "capacity" and args.floor:
-            from pdg.transport_floor import FloorConfig
-            from pdg.transport_floor import run as run_floor
-
-            return run_floor(args.transport, FloorConfig(window_s=args.window_s), args.json_path)
-        if args.command == "capacity":
-            from pdg.capacity import CapacityConfig
-            from pdg.capacity import run as run_capacity
-
-            return run_capacity(
-                CapacityConfig(
-                    max_n=args.max_n,
-                    start_n=args.start_n,
-                    window_s=args.window_s,
-                    transport=args.transport,
-                    json_path=args.json_path,
-                )
-            )
-        if args.command == "bench":
-            from pdg.bench import BenchConfig
-            from pdg.bench import run as run_bench
-
-            return run_bench(
-                BenchConfig(
-                    sections=tuple(name for name in args.only.split(",") if name),
-                    quick=args.quick,
-                    steps=args.steps,
-                    json_path=args.json_path,
-                    markdown_path=args.markdown,
-                    fault_sweep=args.fault_sweep,
-                )
-            )
+        _log_to(args, name)
+        return COMMANDS[name](args)
     except PdgError as err:
-        print(f"pdg {args.command}: error: {err}", file=sys.stderr)
+        print(f"{label}: error: {err}", file=sys.stderr)
         return 2
-    return 2
+    except OSError as err:
+        where = f" {err.filename}" if err.filename else ""
+        print(f"{label}: error:{where} {err.strerror or err}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
-"""Protocol-layer errors, part of the project's one exception tree (:mod:`pdg.errors`)."""
+"""Protocol-layer errors, part of the project's one exception tree (:mod:`pdg_errors`)."""
 
-from pdg.errors import PdgError
+from pdg_errors import PdgError
 
 
 class ProtocolError(PdgError):

@@ -50,7 +50,7 @@ from typing import Any, Generic, Self, TypeVar
 
 import numpy as np
 
-from pdg.errors import ConfigError
+from pdg_errors import ConfigError
 from protocol.closing import Closing
 from protocol.errors import TransportClosed, TransportTimeout
 from protocol.transport import Datagram, Transport
@@ -209,20 +209,12 @@ class LinkFaults:
         except ConfigError as err:
             if not err.field.startswith(f"{path}."):
                 err = _reprefix(err, path)
-            raise ConfigError(err.field, _message(err), source) from None
-
-
-def _message(err: ConfigError) -> str:
-    return (
-        str(err)
-        .removeprefix(f"{err.source}: " if err.source else "")
-        .removeprefix(f"{err.field}: ")
-    )
+            raise ConfigError(err.field, err.message, source) from None
 
 
 def _reprefix(err: ConfigError, prefix: str) -> ConfigError:
     """The same error with ``prefix.`` in front of its field."""
-    return ConfigError(f"{prefix}.{err.field}", _message(err), err.source)
+    return ConfigError(f"{prefix}.{err.field}", err.message, err.source)
 
 
 def _outages(value: object) -> tuple[object, ...]:

@@ -25,7 +25,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pdg.errors import ConfigError
+from pdg_errors import ConfigError
 from protocol.errors import DecodeError
 
 KEY_BYTES = 32

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pdg.errors import ConfigError
+from pdg_errors import ConfigError
 from service.guidance import DEFAULT_LAW, LAWS
 
 

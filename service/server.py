@@ -18,7 +18,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from protocol.errors import TransportTimeout
@@ -65,6 +65,25 @@ class Peer:
     superseded: int = 0  # states skipped because a newer one was already queued
     first_state_s: float | None = None  # sim time of the first state this service received
     first_setpoint_s: float | None = None  # sim time of the first state it answered
+
+
+@dataclass(frozen=True)
+class ServiceStats:
+    """What a service run did: vehicles heard, setpoints sent, and every rejection by reason
+    (per vehicle for state checks, per link for undecodable frames); wall times are monotonic
+    seconds of the service process."""
+
+    vehicles: int
+    setpoints: int
+    rejections: dict[str, dict[str, int]]
+    superseded: int
+    first_state_s: dict[str, float | None]
+    first_setpoint_s: dict[str, float | None]
+    decode_rejections: dict[str, int]
+    errors: dict[str, int]
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
 
 
 class GuidanceServer:
@@ -224,14 +243,15 @@ class GuidanceServer:
                 peer.system_id,
             )
 
-    def stats(self) -> dict[str, Any]:
-        return {
-            "vehicles": len(self.peers),
-            "setpoints": sum(p.session.setpoints_sent for p in self.peers.values() if p.session),
-            "rejections": {p.name: dict(p.rejections) for p in self.peers.values()},
-            "superseded": sum(p.superseded for p in self.peers.values()),
-            "first_state_s": {p.name: p.first_state_s for p in self.peers.values()},
-            "first_setpoint_s": {p.name: p.first_setpoint_s for p in self.peers.values()},
-            "decode_rejections": dict(self.link.rejections),
-            "errors": dict(self.errors),
-        }
+    def stats(self) -> ServiceStats:
+        peers = self.peers.values()
+        return ServiceStats(
+            vehicles=len(self.peers),
+            setpoints=sum(p.session.setpoints_sent for p in peers if p.session),
+            rejections={p.name: dict(p.rejections) for p in peers},
+            superseded=sum(p.superseded for p in peers),
+            first_state_s={p.name: p.first_state_s for p in peers},
+            first_setpoint_s={p.name: p.first_setpoint_s for p in peers},
+            decode_rejections=dict(self.link.rejections),
+            errors=dict(self.errors),
+        )

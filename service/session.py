@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from protocol.announcement import problem_of
 from protocol.messages import Announcement, Setpoint, SetpointKind, VehicleState
+from service.announcement import problem_of
 from service.guidance import GuidanceLaw
 from service.guidance.problem import GuidanceProblem, Observation, StepInfo
 from service.input_checks import StateGate

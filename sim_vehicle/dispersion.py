@@ -30,7 +30,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from pdg.errors import ConfigError
+from pdg_errors import ConfigError
 from sim_vehicle.scenario import Disturbance, InitialState, Scenario, Vehicle
 
 Range = tuple[float, float]

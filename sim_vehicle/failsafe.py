@@ -5,8 +5,10 @@ Pure: the mode is a function of the sim time now and the stamp of the freshest s
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import Enum
+
+from sim_vehicle.fallback import FallbackParams
 
 
 class Mode(Enum):
@@ -19,10 +21,12 @@ class Mode(Enum):
 class FailsafeConfig:
     """hold_s: the longest a setpoint is held. hold_tgo_fraction: near touchdown a held
     setpoint goes stale faster, since the commanded thrust changes on the scale of the time to
-    go; a setpoint is held only while its age is also within this fraction of the time to go."""
+    go; a setpoint is held only while its age is also within this fraction of the time to go.
+    fallback: what flies after the hold."""
 
     hold_s: float = 0.5
     hold_tgo_fraction: float = 0.1
+    fallback: FallbackParams = field(default_factory=FallbackParams)
 
     def __post_init__(self) -> None:
         if not self.hold_s >= 0.0:

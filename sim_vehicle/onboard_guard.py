@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from service.guidance.cone_filter import ConeFilter, project_components
-from service.guidance.estimation import disturbance_components
+from service.guidance.cone_filter import ConeFilter
+from service.guidance.estimation import estimate_disturbance
 from service.guidance.problem import Array, GuidanceProblem, Observation
 
 
@@ -35,11 +35,7 @@ class OnboardGuard:
 
     def guard(self, force_n: Array, observation: Observation) -> Array:
         """``force_n`` projected onto the thrust box and the cone barrier at ``observation``."""
-        p = self.problem
-        d_hat = disturbance_components(self.previous, observation, self.flown_n, p)
-        cx, cz, b, _ = self.cone.constraint_components(observation, p, d_hat)
-        ux, uz = np.asarray(force_n, dtype=float).tolist()
-        fx, fz, _ = project_components(ux, uz, cx, cz, b, p.fx_max_n, p.fz_max_n)
-        if (fx, fz) != (ux, uz):
-            self.interventions += 1
-        return np.array([fx, fz])
+        d_hat = estimate_disturbance(self.previous, observation, self.flown_n, self.problem)
+        force, changed = self.cone.guard(force_n, observation, self.problem, d_hat)
+        self.interventions += changed
+        return force

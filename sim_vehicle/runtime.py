@@ -27,7 +27,6 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
-from protocol.announcement import announcement_of, problem_of
 from protocol.errors import TransportTimeout
 from protocol.link import MavlinkLink, Received
 from protocol.messages import (
@@ -41,10 +40,9 @@ from protocol.messages import (
     StatusText,
     VehicleState,
 )
-from service.guidance.cone_filter import ZemZevCone
-from service.guidance.critic import Critic
+from service.announcement import problem_of
 from service.guidance.problem import Observation
-from service.guidance.zemzev import ZemZev
+from sim_vehicle.announcement import announcement_of
 from sim_vehicle.failsafe import FailsafeConfig, Mode, select_mode
 from sim_vehicle.lander import Lander
 from sim_vehicle.onboard_guard import OnboardGuard
@@ -58,12 +56,6 @@ STOP_POLL_S = 0.1
 
 MAV_SEVERITY_WARNING = 4
 MAV_SEVERITY_INFO = 6
-FALLBACK_T_GO_FLOOR_S = Critic.t_go_floor_s
-"""The onboard fallback's time to go is floored as the default critic's is (0.3 s): near
-touchdown the failsafe engages for single samples, and with the 0.05 s floor of plain ZEM/ZEV a
-fallback engaged at t_go = 0.1 s commanded a downward thrust (-140 kN) that left a lander at
-1.2 m/s (measured, ``pdg demo --mode realtime --speed 10``). With this floor the fallback and
-the critic command the same thrust there: both reduce to floored ZEM/ZEV."""
 
 
 @dataclass(frozen=True)
@@ -127,11 +119,11 @@ class VehicleRuntime:
         self._after_sample = after_sample
         self.lander = Lander(scenario.vehicle, scenario.mission, scenario.disturbance, initial, rng)
         self.announcement = announcement_of(scenario.vehicle, scenario.mission)
-        self._fallback = fallback_law()
+        self._fallback = config.failsafe.fallback.law()
         self._fallback_state: Any = None
         self._fallback_cache: tuple[int, np.ndarray] | None = None
         self._problem = problem_of(self.announcement)
-        self._guard = OnboardGuard(self._problem)
+        self._guard = OnboardGuard(self._problem, config.failsafe.fallback.cone)
         box = 10.0 * np.array([self._problem.fx_max_n, self._problem.fz_max_n])
         self._setpoint_limits = {  # beyond these no setpoint is taken (accept_setpoint)
             SetpointKind.FORCE: box,
@@ -454,11 +446,6 @@ class VehicleRuntime:
         if self.lander.step_index > 0:
             record.update(self.lander.outcome().as_dict())
         return record
-
-
-def fallback_law() -> ZemZevCone:
-    """The onboard fallback: ZEM/ZEV behind the glide-slope filter, t_go floored."""
-    return ZemZevCone(inner=ZemZev(t_go_floor_s=FALLBACK_T_GO_FLOOR_S))
 
 
 def _observation(sample: NavSample) -> Observation:

@@ -1,6 +1,6 @@
 """Scenario data: vehicle, mission, disturbance and initial conditions, loaded from TOML.
 
-Every field is validated at load time; a bad file raises :class:`pdg.errors.ConfigError`
+Every field is validated at load time; a bad file raises :class:`pdg_errors.ConfigError`
 naming the offending field (for example ``vehicle.isp_s``).
 """
 
@@ -15,7 +15,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from pdg.errors import ConfigError
+from pdg_errors import ConfigError
 
 G0_M_S2 = 9.807
 """Standard gravity used to turn specific impulse into exhaust velocity, c = g0 Isp (Sec. 2.1)."""
@@ -243,7 +243,7 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
             raise ConfigError("cases", f"case ids must be unique, got {ids}")
     except ConfigError as err:
         if source and err.source is None:
-            raise ConfigError(err.field, str(err).split(": ", 1)[1], source) from None
+            raise ConfigError(err.field, err.message, source) from None
         raise
     return Scenario(vehicle, mission, disturbance, tuple(cases))
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from pdg.errors import ConfigError, UnknownLawError
+from pdg_errors import ConfigError, UnknownLawError
 from service.guidance.cone_filter import CriticCone, ZemZevCone
 from service.guidance.convex import Convex  # receding-horizon SOCP; needs the convex extra
 from service.guidance.critic import Critic

@@ -68,6 +68,16 @@ class ConeFilter:
             required -= a_b * h_dot / root
         return -s, t, m * (required - drift), h
 
+    def guard(
+        self, force_n: Array, obs: Observation, problem: GuidanceProblem, d_hat: Array
+    ) -> tuple[Array, bool]:
+        """``force_n`` projected onto the thrust box and the barrier at ``obs``, given the
+        disturbance estimate ``d_hat``; and whether the projection changed it."""
+        cx, cz, b, _ = self.constraint_components(obs, problem, (float(d_hat[0]), float(d_hat[1])))
+        ux, uz = np.asarray(force_n, dtype=float).tolist()
+        fx, fz, _ = project_components(ux, uz, cx, cz, b, problem.fx_max_n, problem.fz_max_n)
+        return np.array([fx, fz]), (fx, fz) != (ux, uz)
+
     def constraint(
         self, obs: Observation, problem: GuidanceProblem, d_hat: Array
     ) -> tuple[Array, float, float]:

@@ -45,7 +45,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pdg.errors import PdgError
+from pdg_errors import PdgError
 from service.guidance.problem import Array, GuidanceProblem
 
 if TYPE_CHECKING:

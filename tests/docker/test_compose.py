@@ -307,7 +307,7 @@ def test_process_topology(tmp_path: Path, loopback_configs: LoopbackConfigs) -> 
     assert str(loopback_configs.vehicle) in vehicles_argv
     assert str(out) in vehicles_argv
     # Two landers of the case instead of all twenty keep this test short.
-    vehicles_argv += ["--ic", "0,1", "--start-timeout", "20"]
+    vehicles_argv += ["--ics", "0,1", "--start-timeout", "20"]
     guidance_argv += ["--stats", str(tmp_path / "service.json")]
     # compose hands both sides the same signing key in PDG_MAVLINK_KEY; so does this test.
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "PDG_MAVLINK_KEY": generated_key(tmp_path)}

@@ -7,10 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pdg.closed_loop import guidance_problem
-from pdg.errors import UnknownLawError
+from pdg_errors import UnknownLawError
 from service.guidance import LAWS, make_law
 from service.guidance.problem import GuidanceProblem, Observation
+from sim_vehicle.closed_loop import guidance_problem
 from sim_vehicle.scenario import load_scenario
 
 _SCENARIO = load_scenario()

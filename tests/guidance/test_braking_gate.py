@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pdg.closed_loop import guidance_problem, ic_rng, observation_of
 from service.guidance.braking_gate import braking_gate, gate_errors
 from service.guidance.critic import Critic
 from service.guidance.problem import GuidanceProblem, Observation
+from sim_vehicle.closed_loop import guidance_problem, ic_rng, observation_of
 from sim_vehicle.lander import Lander
 from sim_vehicle.scenario import load_scenario
 
@@ -113,7 +113,7 @@ def test_critic_aims_at_the_gate_then_the_target_and_learns_only_then(
 
 
 def test_the_gate_and_the_gain_schedule_are_alternatives() -> None:
-    from pdg.errors import ConfigError
+    from pdg_errors import ConfigError
     from service.guidance import make_law
 
     with pytest.raises(ConfigError, match="alternatives"):

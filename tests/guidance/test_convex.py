@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from pdg.closed_loop import fly, guidance_problem, ic_rng
-from pdg.reference import solve_reference
 from service.guidance import make_law
 from service.guidance.convex import Convex, ConvexState
 from service.guidance.problem import Observation
+from sim_vehicle.closed_loop import fly, guidance_problem, ic_rng
+from sim_vehicle.reference import solve_reference
 from sim_vehicle.scenario import Scenario, load_scenario
 
 SCENARIO: Scenario = load_scenario()

@@ -19,7 +19,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pdg.closed_loop import guidance_problem, ic_rng, observation_of
 from service.guidance.adaptive import AdaptiveState, adapt
 from service.guidance.braking_gate import BrakingGate
 from service.guidance.cone_filter import (
@@ -34,6 +33,7 @@ from service.guidance.estimation import DISTURBANCE_BOUND_M_S2, estimate_disturb
 from service.guidance.problem import GuidanceProblem, Observation, StepInfo, time_to_go_s
 from service.guidance.saturation import control_from_gradient, input_cost
 from service.guidance.zemzev import zero_effort_errors
+from sim_vehicle.closed_loop import guidance_problem, ic_rng, observation_of
 from sim_vehicle.lander import Lander
 from sim_vehicle.scenario import load_scenario
 

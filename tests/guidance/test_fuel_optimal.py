@@ -10,8 +10,6 @@ import sys
 import numpy as np
 import pytest
 
-from pdg.closed_loop import guidance_problem
-from pdg.reference import resimulate, solve_reference, thrust_per_sample
 from service.guidance import fuel_optimal
 from service.guidance.fuel_optimal import (
     FuelOptimalResult,
@@ -19,6 +17,8 @@ from service.guidance.fuel_optimal import (
     phi,
     solve_fuel_optimal,
 )
+from sim_vehicle.closed_loop import guidance_problem
+from sim_vehicle.reference import resimulate, solve_reference, thrust_per_sample
 from sim_vehicle.scenario import InitialState, Scenario, load_scenario
 
 SCENARIO: Scenario = load_scenario()

@@ -8,7 +8,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pdg.closed_loop import guidance_problem
 from service.guidance.problem import GuidanceProblem
 from service.guidance.saturation import (
     control_from_gradient,
@@ -16,6 +15,7 @@ from service.guidance.saturation import (
     log_one_minus_tanh_sq,
     minimised_input_term,
 )
+from sim_vehicle.closed_loop import guidance_problem
 from sim_vehicle.scenario import load_scenario
 
 PHI_MAX = 5.0

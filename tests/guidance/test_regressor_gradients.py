@@ -7,12 +7,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pdg.closed_loop import guidance_problem
 from service.guidance.braking_gate import BrakingGate
 from service.guidance.critic import critic_regressor, inverse_saturation
 from service.guidance.paper_critic import paper_regressor
 from service.guidance.problem import GuidanceProblem, Observation
 from service.guidance.zemzev import zero_effort_errors
+from sim_vehicle.closed_loop import guidance_problem
 from sim_vehicle.scenario import load_scenario
 
 TF = 50.0

@@ -10,11 +10,11 @@ from typing import Any
 
 import pytest
 
-from pdg.links import LinkOptions
-from pdg.simulate import SimulateConfig, run_cases
-from pdg.vehicle_cmd import VehicleRunConfig, fly_all
+from protocol.links import LinkOptions
 from service.guidance import DEFAULT_LAW
+from sim_vehicle.app import VehicleRunConfig, fly_all
 from sim_vehicle.scenario import load_scenario
+from sim_vehicle.simulate import SimulateConfig, run_cases
 
 IGNORED = {"wall_s"}  # the only field that depends on the machine
 

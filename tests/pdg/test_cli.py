@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from pdg.links import LinkOptions
-from pdg.vehicle_cmd import VehicleRunConfig, fly_all
+from protocol.links import LinkOptions
 from protocol.signing import DEFAULT_KEY_ENV
+from sim_vehicle.app import VehicleRunConfig, fly_all
 from tests.integration.conftest import start_service
 from tests.pdg_command import pdg
 from tests.scenario_text import PAPER_VEHICLE_AND_MISSION

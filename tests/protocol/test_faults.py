@@ -14,9 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pdg.closed_loop import ic_rng
-from pdg.errors import ConfigError
-from pdg.links import LinkOptions, link_fault_summary, with_link_faults
+from pdg_errors import ConfigError
 from protocol.codec import Codec
 from protocol.errors import DecodeError, TransportClosed, TransportTimeout
 from protocol.faults import (
@@ -28,10 +26,12 @@ from protocol.faults import (
     load_link_faults,
 )
 from protocol.link import MavlinkLink
+from protocol.links import LinkOptions, link_fault_summary, with_link_faults
 from protocol.messages import VehicleState
 from protocol.transport import MemoryBus, MemoryTransport
 from service.config import ServiceConfig
 from service.server import GuidanceServer
+from sim_vehicle.closed_loop import ic_rng
 from sim_vehicle.runtime import VehicleConfig, VehicleRuntime
 from sim_vehicle.scenario import load_scenario
 

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pdg.errors import ConfigError
-from pdg.links import SERVICE_COMPONENT_ID, SERVICE_SYSTEM_ID, VEHICLE_COMPONENT_ID
+from pdg_errors import ConfigError
 from protocol.codec import HEADER_LEN, IFLAG_SIGNED, Codec
 from protocol.dialect.generated import pdg as mav
 from protocol.errors import DecodeError
+from protocol.links import SERVICE_COMPONENT_ID, SERVICE_SYSTEM_ID, VEHICLE_COMPONENT_ID
 from protocol.messages import Heartbeat, Message, Setpoint, VehicleState
 from protocol.signing import (
     SIGNATURE_BLOCK_LEN,

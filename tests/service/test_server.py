@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pytest
 
-from protocol.announcement import announcement_of
 from protocol.codec import Codec
 from protocol.errors import TransportTimeout
 from protocol.link import MavlinkLink
@@ -25,6 +24,7 @@ from protocol.messages import (
 from protocol.transport import MemoryBus
 from service.config import ServiceConfig
 from service.server import GuidanceServer
+from sim_vehicle.announcement import announcement_of
 from sim_vehicle.scenario import load_scenario
 
 SCENARIO = load_scenario()
@@ -159,7 +159,7 @@ def test_a_service_that_fell_behind_answers_the_freshest_state_only(started: Rig
         started.server.handle(rx)
     (setpoint,) = [m for m in started.inbox() if isinstance(m, Setpoint)]
     assert setpoint.time_s == 0.2
-    assert started.server.stats()["superseded"] == 3
+    assert started.server.stats().superseded == 3
 
 
 class ManualClock:

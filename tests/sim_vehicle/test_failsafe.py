@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from protocol.announcement import announcement_of, problem_of
+from service.announcement import problem_of
 from service.guidance.cone_filter import ZemZevCone
 from service.guidance.problem import Observation
+from sim_vehicle.announcement import announcement_of
 from sim_vehicle.failsafe import FailsafeConfig, Mode, select_mode
-from sim_vehicle.runtime import fallback_law
+from sim_vehicle.fallback import FallbackParams
 from sim_vehicle.scenario import load_scenario
 
 DT = 0.1
@@ -64,6 +65,6 @@ def test_fallback_engaged_one_sample_before_touchdown_still_thrusts_up() -> None
 
     unfloored = first_command(ZemZevCone())
     assert unfloored[1] < 0.0  # the defect this guards against
-    fx, fz = first_command(fallback_law())
+    fx, fz = first_command(FallbackParams().law())
     assert 0.0 < fz <= problem.fz_max_n
     assert 0.0 < fx < 0.1 * problem.fx_max_n  # a gentle push against the drift (vx < 0)

@@ -8,16 +8,16 @@ from typing import Any
 
 import pytest
 
-from pdg.closed_loop import ic_rng
-from pdg.simulate import SimulateConfig, run_cases
 from protocol.codec import Codec
 from protocol.link import MavlinkLink
 from protocol.transport import MemoryBus
 from service.config import ServiceConfig
 from service.server import GuidanceServer
+from sim_vehicle.closed_loop import ic_rng
 from sim_vehicle.fleet import can_fly_together, fly_fleet
 from sim_vehicle.runtime import VehicleConfig, VehicleRuntime
 from sim_vehicle.scenario import load_scenario
+from sim_vehicle.simulate import SimulateConfig, run_cases
 
 SCENARIO = load_scenario()
 

@@ -32,12 +32,12 @@ import numpy as np
 import pytest
 
 from pdg.cli import build_parser
-from pdg.links import LinkOptions
-from pdg.vehicle_cmd import VehicleRunConfig, fly_all, ground_station
 from protocol.codec import Codec, CommandAck, Decoded, Other, PositionPart
 from protocol.dialect.generated import pdg as mav
+from protocol.links import LinkOptions
 from protocol.messages import VehicleState
 from protocol.signing import Signing
+from sim_vehicle.app import VehicleRunConfig, fly_all, ground_station
 from sim_vehicle.ground import GROUND_LINK_ID, GroundStation
 from sim_vehicle.scenario import load_scenario
 

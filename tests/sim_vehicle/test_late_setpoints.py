@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 import service.guidance.estimation as estimation
-from pdg.closed_loop import guidance_problem, ic_rng, observation_of
 from service.guidance import DEFAULT_LAW, make_law
+from sim_vehicle.closed_loop import guidance_problem, ic_rng, observation_of
 from sim_vehicle.lander import Lander
 from sim_vehicle.onboard_guard import OnboardGuard
 from sim_vehicle.outcome import Outcome

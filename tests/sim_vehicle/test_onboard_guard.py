@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from protocol.announcement import announcement_of, problem_of
+from service.announcement import problem_of
 from service.guidance.cone_filter import ConeFilter
 from service.guidance.problem import Observation
+from sim_vehicle.announcement import announcement_of
 from sim_vehicle.onboard_guard import OnboardGuard
 from sim_vehicle.scenario import load_scenario
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pdg.errors import ConfigError, PdgError
+from pdg_errors import ConfigError, PdgError
 from sim_vehicle.scenario import load_scenario
 from tests.scenario_text import PAPER_VEHICLE_AND_MISSION
 

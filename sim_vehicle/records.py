@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-from pdg.closed_loop import EpisodeResult
+from sim_vehicle.closed_loop import EpisodeResult
 from sim_vehicle.scenario import InitialState
 
 Record = dict[str, Any]

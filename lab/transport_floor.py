@@ -5,7 +5,7 @@ state. This holds the service's own endpoint
 (:class:`~protocol.zenoh_transport.ZenohServiceTransport`, with its publisher per vehicle, or
 :class:`~protocol.udp_transport.UdpServiceTransport`) in a subprocess that only sends every
 payload straight back to its sender, and plays the load generator's
-:class:`~pdg.capacity.FleetLink` of N vehicles against it, each sending a state-sized payload at
+:class:`~lab.capacity.FleetLink` of N vehicles against it, each sending a state-sized payload at
 10 Hz with phases spread over the period and only counting what comes back. The echo's CPU
 per state answered is the floor under any service on that transport; the fraction answered
 says whether the echo (or, on a small machine, the generator beside it) kept up.
@@ -14,7 +14,6 @@ says whether the echo (or, on a small machine, the generator beside it) kept up.
 from __future__ import annotations
 
 import contextlib
-import json
 import sys
 import tempfile
 import threading
@@ -23,18 +22,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from pdg.capacity import POLL_S, process_cpu_s, recorded_states, slot_time
-from pdg.fleet_link import FleetLink, Transport, fleet_link, wait_heard
-from pdg.links import LinkOptions, service_transport
-from pdg.service_process import free_port, helper_process, wait_for_line
+from lab.capacity import POLL_S, process_cpu_s, recorded_states, slot_time
 from protocol.codec import Codec
 from protocol.errors import TransportTimeout
+from protocol.fleet_link import FleetLink, Transport, fleet_link, wait_heard
+from protocol.links import LinkOptions, service_transport
 from protocol.signing import Signing, generate_key, parse_key
+from service.launcher import free_port, helper_process, wait_for_line
+from sim_vehicle.json_output import table_stream, write_json
 
 RATE_HZ = 10.0
 START_TIMEOUT_S = 20.0
 UP_LINE = "transport echo up"
-ECHO_CODE = "import sys, pdg.transport_floor as f; f.echo_main(sys.argv[1], int(sys.argv[2]))"
+ECHO_CODE = "import sys, lab.transport_floor as f; f.echo_main(sys.argv[1], int(sys.argv[2]))"
 """``python -c`` code of the echo process; its arguments: transport, port."""
 
 
@@ -48,11 +48,11 @@ class FloorConfig:
 def echo_main(transport: Transport, port: int) -> None:
     """The echo process: every payload heard on the service endpoint (the embedded zenoh
     listener, or UDP, on loopback ``port``) goes straight back to its sender, until SIGTERM."""
-    from pdg.service_cmd import install_stop_handlers
+    from service.app import stop_on_signals
 
     sys.setswitchinterval(2e-4)  # as ``pdg.cli.main`` sets it for the service
     stop = threading.Event()
-    install_stop_handlers(stop)
+    stop_on_signals(stop)
     options = LinkOptions(transport=transport, port=port, udp_service=("127.0.0.1", port))
     with service_transport(options) as endpoint:
         print(UP_LINE, flush=True)
@@ -157,8 +157,7 @@ def measure_floor(
     return rows
 
 
-def run(transport: Transport, config: FloorConfig, json_path: Path | None) -> int:
-    rows = measure_floor(transport, config, sys.stdout)
-    if json_path is not None:
-        json_path.write_text(json.dumps({"transport": transport, "floor": rows}, indent=1) + "\n")
+def run(transport: Transport, config: FloorConfig, json_path: str | None) -> int:
+    rows = measure_floor(transport, config, table_stream(json_path))
+    write_json({"transport": transport, "floor": rows}, json_path)
     return 0

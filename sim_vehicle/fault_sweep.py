@@ -26,15 +26,17 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
-from pdg.errors import ConfigError
-from pdg.keygen import run_key_file
-from pdg.links import LinkOptions
-from pdg.service_process import ServiceProcess, free_port
-from pdg.vehicle_cmd import VehicleRunConfig, fly_runs
+from pdg_errors import ConfigError
 from protocol.faults import LinkFaults
+from protocol.keyfile import run_key_file
+from protocol.links import LinkOptions
 from service.guidance import DEFAULT_LAW
+from service.launcher import ServiceProcess, free_port
+from sim_vehicle.app import VehicleRunConfig, fly_runs
+from sim_vehicle.json_output import table_stream, write_json
+from sim_vehicle.reference import add_fuel_ratios, reference_fuels
 from sim_vehicle.runtime import VehicleRuntime
 from sim_vehicle.scenario import Scenario, load_scenario
 
@@ -90,7 +92,9 @@ class Cell:
 
 @dataclass(frozen=True)
 class SweepConfig:
-    case_id: int = 1
+    cases: tuple[int, ...] | None = (1,)
+    """Case ids, each swept on its own (into ``out_dir/case<N>`` when there are several);
+    None: every case of the scenario."""
     ics: tuple[int, ...] = (0, 5, 10, 15, 19)
     seed: int = 0
     law: str = DEFAULT_LAW
@@ -103,9 +107,17 @@ class SweepConfig:
     sections: tuple[str, ...] = SECTIONS
     scenario_path: Path | None = None
     out_dir: Path = Path("out/faults")
-    plots: bool = True
+    plots_dir: Path | None = None
+    """Where the heat maps go; None: no plots."""
     fuel_ratio: bool = True
     vehicle: VehicleRunConfig = field(default_factory=VehicleRunConfig)
+
+    @property
+    def case_id(self) -> int:
+        """The case of a one-case sweep (what :func:`run` hands each case)."""
+        if self.cases is None or len(self.cases) != 1:
+            raise ValueError("a sweep of one case was expected")
+        return self.cases[0]
 
 
 def cells(config: SweepConfig, tf_s: float) -> dict[str, list[Cell]]:
@@ -278,20 +290,6 @@ def restart_record(summary: dict[str, Any], stats: dict[str, Any], dt_s: float) 
 
 
 # -- figures of a cell -------------------------------------------------------------------------
-def add_fuel_ratios(records: list[dict[str, Any]], scenario: Scenario, case_id: int) -> None:
-    """``fuel_ratio`` = fuel / fuel-optimal fuel of the same IC (``pdg reference``)."""
-    from pdg.reference import solve_reference
-
-    fuels: dict[int, float] = {}
-    for r in records:
-        ic = r["ic"]
-        if ic not in fuels:
-            result = solve_reference(scenario, scenario.case(case_id).initial_states[ic])
-            fuels[ic] = result.fuel_kg if result.solved else math.nan
-        if "fuel_kg" in r:
-            r["fuel_ratio"] = r["fuel_kg"] / fuels[ic]
-
-
 def cell_summary(cell: Cell, records: list[dict[str, Any]]) -> dict[str, Any]:
     """Landed rate, worst miss, speed and cone margin, fuel ratio and failsafe use of a cell."""
     flown = [r for r in records if "landed" in r]
@@ -443,10 +441,30 @@ def write_heat_maps(config: SweepConfig, grid: list[dict[str, Any]], path: Path)
     plt.close(fig)
 
 
-def run(config: SweepConfig, json_path: Path | None = None) -> int:
-    """Fly every section; exit 0 when every run completed (a lander lost to a fault is a
+def run(config: SweepConfig, json_path: str | None = None) -> int:
+    """Sweep every case; exit 0 when every run completed (a lander lost to a fault is a
     result of the sweep, not a failure of the command)."""
     scenario = load_scenario(config.scenario_path)
+    ids = [c.id for c in scenario.cases] if config.cases is None else list(config.cases)
+    reports, failed = [], False
+    for case_id in ids:
+        one = replace(config, cases=(case_id,))
+        if len(ids) > 1:
+            one = replace(
+                one,
+                out_dir=config.out_dir / f"case{case_id}",
+                plots_dir=None if config.plots_dir is None else config.plots_dir / f"case{case_id}",
+            )
+        report = sweep_case(one, scenario, table_stream(json_path))
+        reports.append(report)
+        failed = failed or any(r.get("error") for r in report["records"])
+    write_json(reports[0] if len(reports) == 1 else {"cases": reports}, json_path)
+    return 1 if failed else 0
+
+
+def sweep_case(config: SweepConfig, scenario: Scenario, out: TextIO) -> dict[str, Any]:
+    """Fly every section of one case's sweep; write its JSON, table and heat maps into
+    ``config.out_dir`` and print the table to ``out``. Returns the report."""
     config.out_dir.mkdir(parents=True, exist_ok=True)
     results: dict[str, list[dict[str, Any]]] = {}
     records: list[dict[str, Any]] = []
@@ -467,24 +485,23 @@ def run(config: SweepConfig, json_path: Path | None = None) -> int:
         results[section] = []
         for cell, cell_records in zip(section_cells, per_cell, strict=True):
             if config.fuel_ratio:
-                add_fuel_ratios(cell_records, scenario, config.case_id)
+                pairs = [(config.case_id, r["ic"]) for r in cell_records]
+                add_fuel_ratios(cell_records, reference_fuels(scenario, pairs))
             results[section].append(cell_summary(cell, cell_records))
             records.extend({"cell": cell.label, **r} for r in cell_records)
     report = {"config": _config_record(config), "cells": results, "records": records}
     text = json.dumps(report, indent=1) + "\n"
     (config.out_dir / "sweep.json").write_text(text)
-    if json_path is not None:
-        json_path.write_text(text)
     table = markdown(config, results)
     (config.out_dir / "sweep.md").write_text(table)
-    print(table)
-    if config.plots and "grid" in results:
-        write_heat_maps(config, results["grid"], config.out_dir / "plots" / "grid.png")
-    errors = [r for r in records if r.get("error")]
-    for r in errors:
-        print(f"{r['cell']} {r['vehicle']}: {r['error']}", file=sys.stderr)
+    print(table, file=out)
+    if config.plots_dir is not None and "grid" in results:
+        write_heat_maps(config, results["grid"], config.plots_dir / "grid.png")
+    for r in records:
+        if r.get("error"):
+            print(f"{r['cell']} {r['vehicle']}: {r['error']}", file=sys.stderr)
     print(f"outputs in {config.out_dir}", file=sys.stderr)
-    return 1 if errors else 0
+    return report
 
 
 def _config_record(config: SweepConfig) -> dict[str, Any]:

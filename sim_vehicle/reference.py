@@ -8,19 +8,16 @@ discretisation leaves out. An infeasible IC is a record with its status, not an 
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 
-from pdg.closed_loop import guidance_problem
-from pdg.records import Record
 from service.guidance.fuel_optimal import (
     DEFAULT_ITERATIONS,
     FuelOptimalResult,
@@ -28,9 +25,12 @@ from service.guidance.fuel_optimal import (
     solve_fuel_optimal,
 )
 from service.guidance.problem import Array
+from sim_vehicle.closed_loop import guidance_problem
 from sim_vehicle.disturbance import DisturbanceSample
 from sim_vehicle.dynamics import TruthState, propagate
+from sim_vehicle.json_output import table_stream, write_json
 from sim_vehicle.outcome import Outcome, Trajectory, evaluate
+from sim_vehicle.records import Record
 from sim_vehicle.scenario import InitialState, Scenario, load_scenario
 
 
@@ -67,6 +67,37 @@ def solve_reference(
         lower_bound=lower_bound,
         socp=socp,
     )
+
+
+def reference_fuels(
+    scenario: Scenario, pairs: Iterable[tuple[int, int]]
+) -> dict[tuple[int, int], float]:
+    """Fuel-optimal fuel per (case, ic) of ``pairs``; NaN where the reference finds none."""
+    out = {}
+    for case_id, ic in pairs:
+        if (case_id, ic) not in out:
+            result = solve_reference(scenario, scenario.case(case_id).initial_states[ic])
+            out[(case_id, ic)] = result.fuel_kg if result.solved else float("nan")
+    return out
+
+
+def fuel_ratio(fuel_kg: float, reference_fuel_kg: float | None) -> float | None:
+    """Fuel over the fuel-optimal fuel of the same descent; None without a usable optimum."""
+    if reference_fuel_kg is None or not math.isfinite(reference_fuel_kg) or reference_fuel_kg <= 0:
+        return None
+    return fuel_kg / reference_fuel_kg
+
+
+def add_fuel_ratios(records: Iterable[Record], fuels: dict[tuple[int, int], float]) -> None:
+    """Set ``reference_fuel_kg`` and ``fuel_ratio`` (NaN without an optimum) on each record
+    that has a ``fuel_kg``, from ``fuels`` keyed by (case, ic)."""
+    for r in records:
+        if "fuel_kg" not in r:
+            continue
+        ref = fuels[(r["case"], r["ic"])]
+        r["reference_fuel_kg"] = ref
+        ratio = fuel_ratio(r["fuel_kg"], ref)
+        r["fuel_ratio"] = float("nan") if ratio is None else ratio
 
 
 def thrust_per_sample(result: FuelOptimalResult, dt_s: float, steps: int) -> Array:
@@ -217,16 +248,10 @@ def run_reference(
 def run(config: ReferenceConfig) -> int:
     """Solve, print one table per case and write JSON. Returns the process exit code."""
     scenario = load_scenario(config.scenario_path)
-    json_to_stdout = config.json_path == "-"
-    table_out = sys.stderr if json_to_stdout else sys.stdout
+    table_out = table_stream(config.json_path)
     runs = run_reference(config, scenario, None if config.quiet else sys.stderr)
     for case_id, name, records in runs:
         print(format_reference_table(case_id, name, records), file=table_out)
         print(file=table_out)
-    if config.json_path is not None:
-        text = json.dumps([r for _, _, records in runs for r in records], indent=1)
-        if json_to_stdout:
-            sys.stdout.write(text + "\n")
-        else:
-            Path(config.json_path).write_text(text + "\n")
+    write_json([r for _, _, records in runs for r in records], config.json_path)
     return 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pdg.fuzz import KINDS, fuzz_service, fuzz_vehicle
+from lab.fuzz import KINDS, fuzz_service, fuzz_vehicle
 
 
 @pytest.mark.timeout(120)

@@ -17,14 +17,14 @@ from typing import Any, Literal
 
 import numpy as np
 
-from pdg import links
-from pdg.closed_loop import ic_rng
-from pdg.links import LinkOptions, vehicle_codec, vehicle_transport
-from pdg.service_cmd import install_stop_handlers
+from pdg_errors import ConfigError
+from protocol import links
 from protocol.faults import FaultyTransport
 from protocol.link import MavlinkLink
+from protocol.links import LinkOptions, vehicle_codec, vehicle_transport
 from protocol.zenoh_transport import ZenohFleetInbox, open_session
 from service.guidance import DEFAULT_LAW
+from sim_vehicle.closed_loop import ic_rng
 from sim_vehicle.failsafe import FailsafeConfig
 from sim_vehicle.fleet import can_fly_together, fly_fleet
 from sim_vehicle.ground import GROUND_LINK_ID, GroundStation, ground_params
@@ -178,6 +178,38 @@ def open_flight(
     return Flight(config, initial, runtime, ground, started)
 
 
+def per_case(config: VehicleRunConfig, case_ids: Sequence[int] | None) -> list[VehicleRunConfig]:
+    """``config`` once per case of ``case_ids`` (``None``: every case of its scenario), with
+    MAVLink system ids numbered on across the cases, so that no two vehicles share one."""
+    scenario = load_scenario(config.scenario_path)
+    ids = [c.id for c in scenario.cases] if case_ids is None else list(case_ids)
+    out, next_id = [], config.first_system_id
+    for case_id in ids:
+        ics = _ics_of(config.ics, scenario, case_id)
+        out.append(
+            replace(
+                config,
+                case_id=case_id,
+                ics=ics,
+                system_ids=tuple(range(next_id, next_id + len(ics))),
+            )
+        )
+        next_id += len(ics)
+    return out
+
+
+def _ics_of(ics: tuple[int, ...] | None, scenario: Scenario, case_id: int) -> tuple[int, ...]:
+    """The IC indexes ``ics`` of case ``case_id`` (``None``: all); an index the case does not
+    have is a :class:`ConfigError` ``ics``."""
+    n = len(scenario.case(case_id).initial_states)
+    if ics is None:
+        return tuple(range(n))
+    bad = [i for i in ics if not 0 <= i < n]
+    if bad:
+        raise ConfigError("ics", f"case {case_id} has ICs 0..{n - 1}; got {bad}")
+    return ics
+
+
 def fly_all(config: VehicleRunConfig, stop: threading.Event) -> list[dict[str, Any]]:
     """Fly every IC of the run; returns the summaries in IC order (see :func:`fly_runs`)."""
     return fly_runs([config], stop)[0]
@@ -201,8 +233,7 @@ def fly_runs(
         scenario = load_scenario(config.scenario_path)
         if not config.disturbance:
             scenario = replace(scenario, disturbance=scenario.disturbance.off)
-        n = len(scenario.case(config.case_id).initial_states)
-        ics = config.ics if config.ics is not None else tuple(range(n))
+        ics = _ics_of(config.ics, scenario, config.case_id)
         planned.extend((config, scenario, ic) for ic in ics)
     first = configs[0]
     with contextlib.ExitStack() as stack:
@@ -237,11 +268,10 @@ def fly_runs(
     return [[s for s, f in zip(summaries, flights, strict=True) if f.config is c] for c in configs]
 
 
-def run(config: VehicleRunConfig, stop: threading.Event | None = None) -> int:
-    stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        install_stop_handlers(stop)
-    summaries = fly_all(config, stop)
+def run(configs: Sequence[VehicleRunConfig], stop: threading.Event) -> int:
+    """``pdg vehicle``: fly every run of ``configs`` as one fleet until done or ``stop``; exit
+    code 0 only when every vehicle landed."""
+    summaries = [s for run in fly_runs(configs, stop) for s in run]
     failed = [s for s in summaries if s.get("error") or not s.get("landed")]
     for s in summaries:
         log.info(

@@ -6,7 +6,7 @@ import os
 import sys
 from pathlib import Path
 
-from pdg.errors import ConfigError
+from pdg_errors import ConfigError
 from protocol.signing import configured_key, generate_key
 
 

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pdg.bench import tlog_descent_wall_s
+from lab.bench import tlog_descent_wall_s
 from protocol.codec import Codec
 from protocol.messages import Setpoint, VehicleState
 from protocol.signing import Signing
@@ -34,16 +34,17 @@ def test_quick_bench_writes_every_section(tmp_path: Path) -> None:
     sweep = tmp_path / "sweep.json"
     cell = {"label": "loss 0.3", "n": 4, "landed": 3, "landed_rate": 0.75, "max_miss_m": 2.0}
     sweep.write_text(json.dumps({"cells": {"grid": [cell, {**cell, "max_miss_m": None}]}}))
-    json_path, md_path = tmp_path / "bench.json", tmp_path / "bench.md"
+    json_path = tmp_path / "bench.json"
     done = pdg_in_group(
+        "lab",
         "bench",
         "--quick",
         "--fault-sweep",
         str(sweep),
         "--json",
         str(json_path),
-        "--markdown",
-        str(md_path),
+        "--out",
+        str(tmp_path),
         timeout=280,
     )
     assert done.returncode == 0, done.stderr
@@ -77,7 +78,7 @@ def test_quick_bench_writes_every_section(tmp_path: Path) -> None:
             "min_cone_margin_m": None,
         }
     }
-    report = md_path.read_text()
+    report = (tmp_path / "bench.md").read_text()
     for name in sections:
         assert f"## {name}" in report
     assert result["machine"]["zenoh"] in report
@@ -85,7 +86,7 @@ def test_quick_bench_writes_every_section(tmp_path: Path) -> None:
 
 @pytest.mark.timeout(60)
 def test_unknown_section_is_refused(tmp_path: Path) -> None:
-    done = pdg("bench", "--only", "guidance,nope", "--json", str(tmp_path / "b.json"))
+    done = pdg("lab", "bench", "--sections", "guidance,nope", "--json", str(tmp_path / "b.json"))
     assert done.returncode == 2
     assert "nope" in done.stderr
 
@@ -107,6 +108,6 @@ def test_tlog_descent_wall_spans_first_state_to_last_frame(tmp_path: Path) -> No
 def test_a_fault_sweep_that_is_not_one_is_refused(tmp_path: Path) -> None:
     sweep = tmp_path / "sweep.json"
     sweep.write_text(json.dumps({"runs": 3}))
-    done = pdg("bench", "--only", "faults", "--fault-sweep", str(sweep), "--json", "-")
+    done = pdg("lab", "bench", "--sections", "faults", "--fault-sweep", str(sweep), "--json", "-")
     assert done.returncode == 2
     assert "not a pdg faults JSON" in done.stderr

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from pdg.closed_loop import EpisodeResult, fly, guidance_problem, ic_rng
 from service.guidance import make_law
+from sim_vehicle.closed_loop import EpisodeResult, fly, guidance_problem, ic_rng
 from sim_vehicle.scenario import InitialState, Scenario, load_scenario
 
 SCENARIO: Scenario = load_scenario()

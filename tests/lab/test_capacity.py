@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from pdg.capacity import (
+from lab.capacity import (
     MAX_VEHICLES,
     CapacityConfig,
     loaded_service,
@@ -25,8 +25,8 @@ from pdg.capacity import (
     summarize,
     vehicle_ids,
 )
-from pdg.fleet_link import Transport
-from pdg.transport_floor import FloorConfig, measure_floor
+from lab.transport_floor import FloorConfig, measure_floor
+from protocol.fleet_link import Transport
 
 
 def test_every_vehicle_is_its_own_source_and_signing_stream() -> None:

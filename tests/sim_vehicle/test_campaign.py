@@ -12,14 +12,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pdg.campaign import (
+from pdg_errors import ConfigError
+from sim_vehicle.campaign import (
     CampaignConfig,
     run_campaign,
     solve_draw_reference,
     summarise,
     wilson_interval,
 )
-from pdg.errors import ConfigError
 from sim_vehicle.dispersion import Dispersion, dispersion_rng, draw
 from sim_vehicle.outcome import Outcome
 from sim_vehicle.scenario import InitialState, load_scenario

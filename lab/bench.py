@@ -45,17 +45,14 @@ from typing import Any
 
 import numpy as np
 
-from pdg.closed_loop import fly, guidance_problem, ic_rng
-from pdg.errors import ConfigError, PdgError
-from pdg.fleet_link import Transport
-from pdg.keygen import write_key
-from pdg.links import LinkOptions, vehicle_codec, vehicle_transport
-from pdg.service_process import ServiceProcess, free_port, helper_process
-from pdg.transport_floor import ECHO_CODE
-from protocol.announcement import announcement_of
+from lab.transport_floor import ECHO_CODE
+from pdg_errors import ConfigError, PdgError
 from protocol.codec import time_ms
 from protocol.errors import TransportTimeout
+from protocol.fleet_link import Transport
+from protocol.keyfile import write_key
 from protocol.link import MavlinkLink
+from protocol.links import LinkOptions, vehicle_codec, vehicle_transport
 from protocol.messages import (
     Command,
     CommandAck,
@@ -71,6 +68,10 @@ from protocol.zenoh_transport import (
 )
 from service.guidance import LAWS, make_law
 from service.guidance.problem import GuidanceProblem, Observation
+from service.launcher import ServiceProcess, free_port, helper_process
+from sim_vehicle.announcement import announcement_of
+from sim_vehicle.closed_loop import fly, guidance_problem, ic_rng
+from sim_vehicle.json_output import table_stream, write_json
 from sim_vehicle.scenario import load_scenario
 
 ROUND_TRIP_LAW = "zemzev"
@@ -99,16 +100,19 @@ class BenchConfig:
     """Small sample counts, for tests: the same code paths, figures too noisy to quote."""
     steps: int | None = None
     """Guidance steps per law (default 2000, quick 100)."""
-    json_path: str = "out/bench/bench.json"
-    """``-``: the JSON on stdout."""
-    markdown_path: Path = Path("out/bench/bench.md")
+    out_dir: Path = Path("out/bench")
+    """Where ``bench.json``, ``bench.md`` and the fault sweep's outputs go."""
+    json_path: str | None = None
+    """Also (or, with ``-``, instead on stdout) the JSON here; None: ``out_dir/bench.json``."""
     fault_sweep: Path | None = None
     """A fault sweep's JSON (``pdg faults``) to summarise; ``None``: not run."""
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.sections) - set(SECTIONS))
         if unknown:
-            raise ConfigError("--only", f"unknown section(s) {unknown}; choose from {[*SECTIONS]}")
+            raise ConfigError(
+                "--sections", f"unknown section(s) {unknown}; choose from {[*SECTIONS]}"
+            )
         if self.steps is not None and self.steps < 1:
             raise ConfigError("--steps", f"must be >= 1, got {self.steps}")
 
@@ -404,7 +408,7 @@ def tlog_descent_wall_s(path: Path) -> tuple[float, float]:
 def _fly_lockstep(
     ctx: Context, link: LinkOptions, ics: tuple[int, ...], tag: str
 ) -> dict[str, Any]:
-    from pdg.vehicle_cmd import VehicleRunConfig, fly_all, vehicle_name
+    from sim_vehicle.app import VehicleRunConfig, fly_all, vehicle_name
 
     out = ctx.work_dir / tag
     config = VehicleRunConfig(
@@ -467,7 +471,7 @@ def lockstep_section(ctx: Context) -> Section:
 
 
 def campaign_section(ctx: Context) -> Section:
-    from pdg.campaign import CampaignConfig, run_campaign
+    from sim_vehicle.campaign import CampaignConfig, run_campaign
 
     draws = ctx.pick(1000, 8)
     workers = os.cpu_count() or 1
@@ -511,8 +515,8 @@ def capacity_section(ctx: Context) -> Section:
     endpoint at 250, 500 and 1000 vehicles (quick: N = 5 and 10, and an echo of 5, for 2 s each;
     figures meaningless). The zenoh figures keep their top-level keys; UDP's are under
     ``udp``."""
-    from pdg.capacity import CapacityConfig, measure_capacity
-    from pdg.transport_floor import FloorConfig, measure_floor
+    from lab.capacity import CapacityConfig, measure_capacity
+    from lab.transport_floor import FloorConfig, measure_floor
 
     config, floor = CapacityConfig(), FloorConfig()
     if ctx.config.quick:
@@ -577,10 +581,10 @@ def _fmt(value: float | None, spec: str) -> str:
 def _run_fault_sweep(ctx: Context) -> Path:
     """Fly ``pdg faults`` into ``faults/`` beside the report (quick: one grid cell, the 5 s
     outages, the restart, one lander each, at speed 4) and return its JSON."""
-    from pdg.fault_sweep import SweepConfig
-    from pdg.fault_sweep import run as run_faults
+    from sim_vehicle.fault_sweep import SweepConfig
+    from sim_vehicle.fault_sweep import run as run_faults
 
-    out = ctx.config.markdown_path.parent / "faults"
+    out = ctx.config.out_dir / "faults"
     sweep = SweepConfig(out_dir=out)
     if ctx.config.quick:
         sweep = replace(
@@ -702,15 +706,9 @@ def run(config: BenchConfig) -> int:
         "sections": {name: s.data for name, s in sections.items()},
     }
     report = markdown_report(result, sections)
-    config.markdown_path.parent.mkdir(parents=True, exist_ok=True)
-    config.markdown_path.write_text(report)
-    text = json.dumps(result, indent=1) + "\n"
-    if config.json_path == "-":
-        sys.stdout.write(text)
-        print(report, file=sys.stderr)
-    else:
-        Path(config.json_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(config.json_path).write_text(text)
-        print(report)
-        print(f"wrote {config.json_path} and {config.markdown_path}", file=sys.stderr)
+    config.out_dir.mkdir(parents=True, exist_ok=True)
+    (config.out_dir / "bench.md").write_text(report)
+    write_json(result, config.json_path or str(config.out_dir / "bench.json"))
+    print(report, file=table_stream(config.json_path))
+    print(f"wrote {config.out_dir}/bench.md and the JSON", file=sys.stderr)
     return 0

@@ -12,24 +12,20 @@ setpoint was computed from, or applied for, anything but a legitimate message.
 
 from __future__ import annotations
 
-import json
 import struct
 import sys
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from pdg.closed_loop import ic_rng
-from pdg.links import SERVICE_COMPONENT_ID, SERVICE_SYSTEM_ID, VEHICLE_COMPONENT_ID
-from protocol.announcement import announcement_of
 from protocol.codec import CRC_LEN, HEADER_LEN, Codec
 from protocol.dialect.generated import pdg as mav
 from protocol.errors import TransportTimeout
 from protocol.link import MavlinkLink
+from protocol.links import SERVICE_COMPONENT_ID, SERVICE_SYSTEM_ID, VEHICLE_COMPONENT_ID
 from protocol.messages import (
     Command,
     CommandAck,
@@ -42,6 +38,9 @@ from protocol.transport import MemoryBus, MemoryTransport
 from service.config import ServiceConfig
 from service.guidance import DEFAULT_LAW
 from service.server import GuidanceServer
+from sim_vehicle.announcement import announcement_of
+from sim_vehicle.closed_loop import ic_rng
+from sim_vehicle.json_output import write_json
 from sim_vehicle.runtime import VehicleConfig, VehicleRuntime
 from sim_vehicle.scenario import load_scenario
 
@@ -85,7 +84,7 @@ LEGIT_EVERY = 10
 class FuzzConfig:
     count: int = 100_000
     seed: int = 0
-    json_path: Path | None = None
+    json_path: str | None = None
 
 
 def fix_crc(frame: bytearray) -> None:
@@ -377,10 +376,7 @@ def run(config: FuzzConfig) -> int:
             "rejected input",
             file=sys.stderr,
         )
-    text = json.dumps(report, indent=1)
-    if config.json_path is not None:
-        config.json_path.write_text(text + "\n")
-    print(text)
+    write_json(report, config.json_path)
     clean = all(
         report[n]["crashes"] == 0 and report[n]["outputs_from_rejected"] == 0 for n in targets
     )

@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pdg.closed_loop import EpisodeResult
-from pdg.plots import write_case_figures
-from pdg.records import case_summary
-from pdg.simulate import CaseRun, SimulateConfig, run_cases
+from sim_vehicle.closed_loop import EpisodeResult
 from sim_vehicle.outcome import SATURATION_FRACTION
+from sim_vehicle.plots import write_case_figures
+from sim_vehicle.records import case_summary
 from sim_vehicle.scenario import Scenario, load_scenario
+from sim_vehicle.simulate import CaseRun, SimulateConfig, run_cases
 
 LAWS = ("paper-critic", "critic", "critic-cone", "zemzev")
 EXTRA_SEEDS = (1, 2, 3, 4)

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import json
 import math
 import os
 import sys
@@ -35,15 +34,12 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from pdg.closed_loop import fly, ic_rng
-from pdg.errors import ConfigError
-from pdg.fleet_link import FleetLink, Transport, fleet_link, vehicle_names, wait_heard
-from pdg.keygen import write_key
-from pdg.links import SERVICE_SYSTEM_ID
-from pdg.service_process import ServiceProcess, free_port
-from protocol.announcement import announcement_of
+from pdg_errors import ConfigError
 from protocol.codec import Codec, split_frames
 from protocol.errors import DecodeError
+from protocol.fleet_link import FleetLink, Transport, fleet_link, vehicle_names, wait_heard
+from protocol.keyfile import write_key
+from protocol.links import SERVICE_SYSTEM_ID
 from protocol.messages import (
     Announcement,
     Command,
@@ -57,6 +53,10 @@ from protocol.messages import (
 )
 from protocol.signing import Signing, parse_key
 from service.guidance import DEFAULT_LAW, make_law
+from service.launcher import ServiceProcess, free_port
+from sim_vehicle.announcement import announcement_of
+from sim_vehicle.closed_loop import fly, ic_rng
+from sim_vehicle.json_output import table_stream, write_json
 from sim_vehicle.scenario import load_scenario
 
 MAX_SYSTEM_ID = SERVICE_SYSTEM_ID - 1
@@ -286,7 +286,7 @@ class CapacityConfig:
     law: str = DEFAULT_LAW
     sign: bool = True
     transport: Transport = "zenoh"
-    json_path: Path | None = None
+    json_path: str | None = None
 
 
 @contextlib.contextmanager
@@ -414,19 +414,21 @@ def measure_capacity(config: CapacityConfig, out: TextIO | None = None) -> dict[
 
 
 def run(config: CapacityConfig) -> int:
-    result = measure_capacity(config, sys.stdout)
+    out = table_stream(config.json_path)
+    result = measure_capacity(config, out)
     best = result["at_capacity"]
     if best is None:
         print(
             f"fleet capacity over {config.transport}: no N tried met p99 < "
-            f"{config.p99_limit_ms} ms without failsafe"
+            f"{config.p99_limit_ms} ms without failsafe",
+            file=out,
         )
     else:
         print(
             f"fleet capacity over {config.transport}: N = {best['n']} (p99 "
             f"{best['p99_ms']:.1f} ms; service {best['service_cpu']:.0%} of a core, load "
-            f"generator {best['generator_cpu']:.0%})"
+            f"generator {best['generator_cpu']:.0%})",
+            file=out,
         )
-    if config.json_path is not None:
-        config.json_path.write_text(json.dumps(result, indent=1) + "\n")
+    write_json(result, config.json_path)
     return 0 if best is not None else 1

@@ -6,8 +6,8 @@ a draw's record does not depend on the worker count or the chunking. Draws are f
 across a :class:`~concurrent.futures.ProcessPoolExecutor` (spawned workers; each builds the law
 by name once per chunk and compiles each fuel-optimal SOCP size once per process).
 
-Unless disabled, each draw's fuel-optimal reference (:mod:`pdg.reference`, disturbance off) is
-solved for its dispersed vehicle, coarse first and finely only where needed (see
+Unless disabled, each draw's fuel-optimal reference (:mod:`sim_vehicle.reference`, disturbance
+off) is solved for its dispersed vehicle, coarse first and finely only where needed (see
 :func:`solve_draw_reference`). A draw whose reference is not solved (status outside
 ``fuel_optimal.SOLVED``, almost always ``infeasible``: no admissible descent exists) is recorded
 with ``feasible: false`` and left out of the law's statistics; it is not a failure of the law.
@@ -20,7 +20,6 @@ feasibility even the 500-node solve can sit a few percent above the continuous o
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
@@ -35,13 +34,14 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from pdg.closed_loop import fly
-from pdg.errors import ConfigError
-from pdg.records import Record
-from pdg.reference import solve_reference
+from pdg_errors import ConfigError
 from service.guidance import DEFAULT_LAW, LAWS, GuidanceLaw, make_law
 from service.guidance.fuel_optimal import FuelOptimalResult, FuelOptimalSocp
+from sim_vehicle.closed_loop import fly
 from sim_vehicle.dispersion import Dispersion, dispersion_rng, draw, flight_rng
+from sim_vehicle.json_output import table_stream, write_json
+from sim_vehicle.records import Record
+from sim_vehicle.reference import fuel_ratio, solve_reference
 from sim_vehicle.scenario import InitialState, Scenario, load_scenario
 
 REFERENCE_NODES = 50
@@ -185,9 +185,10 @@ def fly_draw(
         record["reference_refined"] = ref.nodes == refine_nodes
         record["reference_status"] = ref.status
         record["feasible"] = ref.solved
-        if ref.solved and math.isfinite(ref.fuel_kg) and ref.fuel_kg > 0:
+        ratio = fuel_ratio(result.outcome.fuel_kg, ref.fuel_kg if ref.solved else None)
+        if ratio is not None:
             record["reference_fuel_kg"] = float(ref.fuel_kg)
-            record["fuel_ratio"] = result.outcome.fuel_kg / ref.fuel_kg
+            record["fuel_ratio"] = ratio
     return record
 
 
@@ -400,7 +401,7 @@ def format_summary(summary: dict[str, Any]) -> str:
 
 def write_campaign_figures(records: Sequence[Record], out_dir: Path, law: str) -> list[Path]:
     """Histograms of miss, speed, fuel ratio and cone margin, and rx0/vx0 coloured by outcome."""
-    from pdg.plots import pyplot
+    from sim_vehicle.plots import pyplot
 
     plt = pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -486,8 +487,7 @@ def _json_safe(value: Any) -> Any:
 def run(config: CampaignConfig) -> int:
     """Run the campaign, print the summary, write JSON and plots. Returns the exit code."""
     scenario = load_scenario(config.scenario_path)
-    json_to_stdout = config.json_path == "-"
-    table_out = sys.stderr if json_to_stdout else sys.stdout
+    table_out = table_stream(config.json_path)
     start = time.perf_counter()
     records = run_campaign(config, scenario, None if config.quiet else sys.stderr)
     wall = time.perf_counter() - start
@@ -510,11 +510,7 @@ def run(config: CampaignConfig) -> int:
             "dispersion": asdict(config.dispersion),
             "records": records,
         }
-        text = json.dumps(_json_safe(document), indent=1)
-        if json_to_stdout:
-            sys.stdout.write(text + "\n")
-        else:
-            Path(config.json_path).write_text(text + "\n")
+        write_json(_json_safe(document), config.json_path)
     if config.plots_dir is not None:
         write_campaign_figures(records, config.plots_dir, config.law)
     return 0

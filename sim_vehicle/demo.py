@@ -20,20 +20,21 @@ from typing import Any, Literal
 
 import numpy as np
 
-from pdg.keygen import run_key_file
-from pdg.links import LinkOptions
-from pdg.records import format_case_table
-from pdg.service_process import ServiceProcess, free_port
-from pdg.vehicle_cmd import VehicleRunConfig, fly_all, vehicle_name
 from protocol.faults import LinkFaults
+from protocol.keyfile import run_key_file
+from protocol.links import LinkOptions
 from service.guidance import DEFAULT_LAW
+from service.launcher import ServiceProcess, free_port
+from sim_vehicle.app import VehicleRunConfig, fly_runs, per_case, vehicle_name
 from sim_vehicle.outcome import Trajectory
-from sim_vehicle.scenario import load_scenario
+from sim_vehicle.records import format_case_table
+from sim_vehicle.scenario import Scenario, load_scenario
 
 
 @dataclass(frozen=True)
 class DemoConfig:
-    case_id: int = 1
+    cases: tuple[int, ...] | None = (1,)
+    """Case ids to fly; None: every case of the scenario."""
     law: str = DEFAULT_LAW
     seed: int = 0
     mode: Literal["lockstep", "realtime"] = "lockstep"
@@ -41,7 +42,8 @@ class DemoConfig:
     transport: Literal["zenoh", "udp"] = "zenoh"
     scenario_path: Path | None = None
     out_dir: Path = Path("out/demo")
-    plots: bool = True
+    plots_dir: Path | None = None
+    """Where the figure set goes; None: no plots."""
     vehicle: VehicleRunConfig = field(default_factory=VehicleRunConfig)
     uplink_faults: LinkFaults | None = None
     """Injected into what each vehicle receives; ``None``: none (see protocol.faults)."""
@@ -74,7 +76,6 @@ def run(config: DemoConfig) -> int:
     vehicles = replace(
         config.vehicle,
         scenario_path=config.scenario_path,
-        case_id=config.case_id,
         seed=config.seed,
         mode=config.mode,
         speed=config.speed,
@@ -82,37 +83,51 @@ def run(config: DemoConfig) -> int:
         out_dir=out,
         link=link,
     )
+    runs = per_case(vehicles, config.cases)
     with ServiceProcess(
         out, port, law=config.law, key_file=key_file, transport=config.transport
     ) as service:
-        summaries = fly_all(vehicles, threading.Event())
+        per_run = fly_runs(runs, threading.Event())
     scenario = load_scenario(config.scenario_path)
-    case = scenario.case(config.case_id)
-    records = [s for s in summaries if "landed" in s]
-    errors = [s for s in summaries if s.get("error")]
-    if records:
-        print(format_case_table(config.case_id, case.name, records))
-    for s in errors:
-        print(f"vehicle {s.get('vehicle', s.get('ic'))}: {s['error']}", file=sys.stderr)
+    summaries = [s for run in per_run for s in run]
+    for run_config, run_summaries in zip(runs, per_run, strict=True):
+        _report_case(config, scenario, run_config, run_summaries)
     faults = fault_totals(summaries)
     if faults:
         print("injected link faults: " + json.dumps(faults))
     (out / "records.json").write_text(json.dumps(summaries, indent=1) + "\n")
-    if config.plots and records:
-        from pdg.plots import write_case_figures
-
-        trajectories = []
-        for s in records:
-            with np.load(
-                out / f"{vehicle_name(vehicles.name_prefix, config.case_id, s['ic'])}.npz"
-            ) as z:
-                trajectories.append(
-                    Trajectory(z["t_s"], z["r_m"], z["v_m_s"], z["mass_kg"], z["force_n"])
-                )
-        with contextlib.suppress(SystemExit):
-            write_case_figures(
-                config.case_id, case.name, config.law, trajectories, scenario, out / "plots"
-            )
     print(f"outputs in {out} (service log: {service.log_path})", file=sys.stderr)
-    landed = len(records) == len(summaries) and all(s["landed"] for s in records)
+    landed = all(s.get("landed") and not s.get("error") for s in summaries)
     return 0 if landed else 1
+
+
+def _report_case(
+    config: DemoConfig,
+    scenario: Scenario,
+    run: VehicleRunConfig,
+    summaries: list[dict[str, Any]],
+) -> None:
+    """Print one case's table and errors, and write its figures."""
+    case = scenario.case(run.case_id)
+    records = [s for s in summaries if "landed" in s]
+    if records:
+        print(format_case_table(run.case_id, case.name, records))
+    for s in summaries:
+        if s.get("error"):
+            print(f"vehicle {s.get('vehicle', s.get('ic'))}: {s['error']}", file=sys.stderr)
+    if config.plots_dir is None or not records:
+        return
+    from sim_vehicle.plots import write_case_figures
+
+    trajectories = []
+    for s in records:
+        with np.load(
+            run.out_dir / f"{vehicle_name(run.name_prefix, run.case_id, s['ic'])}.npz"
+        ) as z:
+            trajectories.append(
+                Trajectory(z["t_s"], z["r_m"], z["v_m_s"], z["mass_kg"], z["force_n"])
+            )
+    with contextlib.suppress(SystemExit):
+        write_case_figures(
+            run.case_id, case.name, config.law, trajectories, scenario, config.plots_dir
+        )

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from pdg.fault_sweep import (
+from protocol.keys import check_vehicle_name
+from sim_vehicle.fault_sweep import (
     EARLY_OUTAGE_START_S,
     FALLBACK_EVENT,
     HOLD_EVENT,
@@ -17,7 +18,6 @@ from pdg.fault_sweep import (
     failsafe_response,
     restart_record,
 )
-from protocol.keys import check_vehicle_name
 from tests.pdg_command import pdg, pdg_in_group
 
 
@@ -93,14 +93,15 @@ def test_bench_flies_a_small_sweep_through_outages_and_a_service_restart(tmp_pat
     cell, 5 s outages at both worst moments, and a killed and restarted service."""
     json_path = tmp_path / "bench.json"
     done = pdg_in_group(
+        "lab",
         "bench",
-        "--only",
+        "--sections",
         "faults",
         "--quick",
         "--json",
         str(json_path),
-        "--markdown",
-        str(tmp_path / "bench.md"),
+        "--out",
+        str(tmp_path),
         timeout=220,
     )
     assert done.returncode == 0, done.stdout + done.stderr

@@ -9,7 +9,7 @@ from typing import Literal
 
 import numpy as np
 
-from pdg.errors import ConfigError
+from pdg_errors import ConfigError
 from protocol.codec import Codec
 from protocol.faults import Clock, FaultyTransport, LinkFaults
 from protocol.signing import Signing, configured_key

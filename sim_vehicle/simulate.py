@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
 
-from pdg.closed_loop import EpisodeResult, fly, ic_rng
-from pdg.records import Record, format_case_table, make_record
 from service.guidance import DEFAULT_LAW, make_law
+from sim_vehicle.closed_loop import EpisodeResult, fly, ic_rng
+from sim_vehicle.json_output import table_stream, write_json
+from sim_vehicle.records import Record, format_case_table, make_record
 from sim_vehicle.scenario import Scenario, load_scenario
 
 
@@ -74,27 +74,20 @@ def run_cases(
 def run(config: SimulateConfig) -> int:
     """Run, print one table per case, write JSON and plots. Returns the process exit code."""
     scenario = load_scenario(config.scenario_path)
-    json_to_stdout = config.json_path == "-"
-    table_out = sys.stderr if json_to_stdout else sys.stdout
+    table_out = table_stream(config.json_path)
     runs = run_cases(config, scenario, None if config.quiet else sys.stderr)
     if config.fuel_ratio:
-        from pdg.compare import add_fuel_ratio, reference_fuels
+        from sim_vehicle.reference import add_fuel_ratios, reference_fuels
 
-        fuels = reference_fuels(scenario, [cr.case_id for cr in runs])
-        for cr in runs:
-            add_fuel_ratio(cr.records, fuels)
+        records = [r for cr in runs for r in cr.records]
+        add_fuel_ratios(records, reference_fuels(scenario, [(r["case"], r["ic"]) for r in records]))
     for cr in runs:
         print(format_case_table(cr.case_id, cr.name, cr.records), file=table_out)
         print(file=table_out)
     records = [r for cr in runs for r in cr.records]
-    if config.json_path is not None:
-        text = json.dumps(records, indent=1)
-        if json_to_stdout:
-            sys.stdout.write(text + "\n")
-        else:
-            Path(config.json_path).write_text(text + "\n")
+    write_json(records, config.json_path)
     if config.plots_dir is not None:
-        from pdg.plots import write_case_figures
+        from sim_vehicle.plots import write_case_figures
 
         for cr in runs:
             write_case_figures(

@@ -7,9 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocol.announcement import announcement_of, problem_of
+from service.announcement import problem_of
 from service.guidance import GuidanceLaw
 from service.guidance.problem import GuidanceProblem, Observation
+from sim_vehicle.announcement import announcement_of
 from sim_vehicle.lander import Lander
 from sim_vehicle.outcome import Outcome, Trajectory
 from sim_vehicle.scenario import Disturbance, InitialState, Mission, Scenario, Vehicle

@@ -12,36 +12,18 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from pdg.records import Record, case_summary
-from pdg.reference import solve_reference
-from pdg.simulate import SimulateConfig, run_cases
-from sim_vehicle.scenario import Scenario, load_scenario
-
-LAWS = ("paper-critic", "critic", "critic-cone", "zemzev", "zemzev-cone", "convex")
+from service.guidance import LAWS
+from sim_vehicle.records import Record, case_summary
+from sim_vehicle.reference import add_fuel_ratios, reference_fuels
+from sim_vehicle.scenario import load_scenario
+from sim_vehicle.simulate import SimulateConfig, run_cases
 
 
 @dataclass(frozen=True)
 class CompareConfig:
     out_dir: Path = Path("docs")
     seed: int = 0
-    laws: tuple[str, ...] = LAWS
-
-
-def reference_fuels(scenario: Scenario, case_ids: Sequence[int]) -> dict[tuple[int, int], float]:
-    """Fuel-optimal fuel per (case, ic); NaN where the reference finds no solution."""
-    out = {}
-    for case_id in case_ids:
-        for i, ic in enumerate(scenario.case(case_id).initial_states):
-            result = solve_reference(scenario, ic)
-            out[(case_id, i)] = result.fuel_kg if result.solved else float("nan")
-    return out
-
-
-def add_fuel_ratio(records: list[Record], fuels: dict[tuple[int, int], float]) -> None:
-    for r in records:
-        ref = fuels[(r["case"], r["ic"])]
-        r["reference_fuel_kg"] = ref
-        r["fuel_ratio"] = r["fuel_kg"] / ref
+    laws: tuple[str, ...] = tuple(LAWS)
 
 
 def _row(law: str, case_id: int, records: Sequence[Record]) -> str:
@@ -58,7 +40,9 @@ def run(config: CompareConfig) -> int:
     scenario = load_scenario()
     case_ids = [c.id for c in scenario.cases]
     print("solving the fuel-optimal reference for every IC ...", file=sys.stderr)
-    fuels = reference_fuels(scenario, case_ids)
+    fuels = reference_fuels(
+        scenario, [(c, i) for c in case_ids for i in range(len(scenario.case(c).initial_states))]
+    )
     lines = [
         "# Guidance laws against the fuel-optimal limit",
         "",
@@ -76,7 +60,7 @@ def run(config: CompareConfig) -> int:
     for law in config.laws:
         runs = run_cases(SimulateConfig(law=law, seed=config.seed), scenario, sys.stderr)
         for cr in runs:
-            add_fuel_ratio(cr.records, fuels)
+            add_fuel_ratios(cr.records, fuels)
             lines.append(_row(law, cr.case_id, cr.records))
         per_law[law] = [r for cr in runs for r in cr.records]
     fig_path = config.out_dir / "figures" / "fuel_ratio.png"
@@ -89,7 +73,7 @@ def run(config: CompareConfig) -> int:
 
 
 def _plot(per_law: dict[str, list[Record]], path: Path) -> None:
-    from pdg.plots import pyplot
+    from sim_vehicle.plots import pyplot
 
     plt = pyplot()
     path.parent.mkdir(parents=True, exist_ok=True)
