@@ -16,9 +16,12 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 
 WORKDIR /src
-# Only what the package needs: metadata first, then the four packages.
+# Only what the package needs: metadata first, then its packages (the lab included, so that
+# `pdg lab ...` runs in the image too).
 COPY pyproject.toml README.md ./
+COPY pdg_errors ./pdg_errors
 COPY pdg ./pdg
+COPY lab ./lab
 COPY protocol ./protocol
 COPY service ./service
 COPY sim_vehicle ./sim_vehicle

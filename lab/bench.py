@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from lab.scripted_vehicle import recorded_descent, start_mission
 from lab.transport_floor import ECHO_CODE
 from pdg_errors import ConfigError, PdgError
 from protocol.codec import time_ms
@@ -54,12 +55,7 @@ from protocol.keyfile import write_key
 from protocol.link import MavlinkLink
 from protocol.links import LinkOptions, vehicle_codec, vehicle_transport
 from protocol.messages import (
-    Command,
-    CommandAck,
-    CommandRequest,
-    CommandResult,
     Setpoint,
-    VehicleState,
 )
 from protocol.zenoh_transport import (
     ZenohConfig,
@@ -69,10 +65,8 @@ from protocol.zenoh_transport import (
 from service.guidance import LAWS, make_law
 from service.guidance.problem import GuidanceProblem, Observation
 from service.launcher import ServiceProcess, free_port, helper_process
-from sim_vehicle.announcement import announcement_of
-from sim_vehicle.closed_loop import fly, guidance_problem, ic_rng
-from sim_vehicle.json_output import table_stream, write_json
 from sim_vehicle.scenario import load_scenario
+from sim_vehicle.terminal_output import table_stream, write_json
 
 ROUND_TRIP_LAW = "zemzev"
 """The service's law in ``roundtrip``: the cheapest, so the figure is mostly the link's."""
@@ -147,23 +141,8 @@ def _spread_us(samples_s: list[float]) -> dict[str, float]:
 
 
 def _observations() -> tuple[list[Observation], GuidanceProblem]:
-    scenario = load_scenario()
-    case = scenario.case(1)
-    index = len(case.initial_states) // 2
-    result = fly(
-        make_law("zemzev"),
-        scenario.vehicle,
-        scenario.mission,
-        scenario.disturbance,
-        case.initial_states[index],
-        ic_rng(0, 1, index),
-    )
-    tr = result.trajectory
-    obs = [
-        Observation(float(tr.t_s[k]), tr.r_m[k], tr.v_m_s[k], float(tr.mass_kg[k]))
-        for k in range(len(tr.force_n))
-    ]
-    return obs, guidance_problem(scenario.vehicle, scenario.mission)
+    descent = recorded_descent()
+    return list(descent.observations[:-1]), descent.problem
 
 
 # --- guidance -------------------------------------------------------------------------------
@@ -262,28 +241,6 @@ def _echo_trips(port: int, payload: bytes) -> Trips:
             yield time.perf_counter() - start
 
 
-def _vehicle_states() -> list[VehicleState]:
-    observations, _ = _observations()
-    dry = load_scenario().vehicle.dry_mass_kg
-    return [VehicleState(o.t_s, o.r_m, o.v_m_s, o.mass_kg, o.mass_kg - dry) for o in observations]
-
-
-def _start_mission(link: MavlinkLink) -> None:
-    """Announce until the service's MISSION_START arrives, and accept it."""
-    scenario = load_scenario()
-    announcement = announcement_of(scenario.vehicle, scenario.mission)
-    deadline = time.monotonic() + START_TIMEOUT_S
-    while time.monotonic() < deadline:
-        link.send(announcement)
-        with contextlib.suppress(TransportTimeout):
-            rx = link.recv(0.2)
-            msg = rx.message
-            if isinstance(msg, CommandRequest) and msg.command is Command.MISSION_START:
-                link.send(CommandAck(msg.command, CommandResult.ACCEPTED), rx.peer, rx.system_id)
-                return
-    raise TransportTimeout(f"no MISSION_START within {START_TIMEOUT_S} s: is the service up?")
-
-
 def _await_setpoint(link: MavlinkLink, stamp_ms: int) -> None:
     """Receive until the setpoint answering the state stamped ``stamp_ms`` (others pass)."""
     deadline = time.monotonic() + REPLY_TIMEOUT_S
@@ -297,7 +254,7 @@ def _mavlink_trips(link_options: LinkOptions) -> Trips:
     """State-to-setpoint round trips against a running service, one per ``next``: one
     recorded descent after another, each as a new vehicle (its own name, system id and
     endpoint) so the service's state gate sees every state fresh."""
-    states = _vehicle_states()
+    recording = recorded_descent()
     with contextlib.ExitStack() as stack:
         session = None
         if link_options.transport == "zenoh":
@@ -306,8 +263,8 @@ def _mavlink_trips(link_options: LinkOptions) -> Trips:
         for descent in itertools.count(1):
             with vehicle_transport(link_options, f"bench-rt-{descent}", session) as transport:
                 link = MavlinkLink(transport, vehicle_codec(link_options, descent))
-                _start_mission(link)
-                for state in states:
+                start_mission(link, recording.announcement, START_TIMEOUT_S)
+                for state in recording.states:
                     start = time.perf_counter()
                     link.send(state)
                     _await_setpoint(link, time_ms(state.time_s))
@@ -317,7 +274,7 @@ def _mavlink_trips(link_options: LinkOptions) -> Trips:
 def roundtrip_section(ctx: Context) -> Section:
     count, warmup, rounds = ctx.pick(2000, 100), ctx.pick(200, 20), ctx.pick(20, 4)
     signed = LinkOptions(key_file=ctx.key_file)
-    payload = b"".join(vehicle_codec(signed, 1).encode(_vehicle_states()[0]))
+    payload = b"".join(vehicle_codec(signed, 1).encode(recorded_descent().states[0]))
     with contextlib.ExitStack() as stack:
         echo_port = free_port()
         echo = [sys.executable, "-c", ECHO_CODE, "zenoh", str(echo_port)]

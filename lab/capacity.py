@@ -20,7 +20,6 @@ until it fails (or reaches ``max_n``), then bisects. Every N gets a fresh servic
 from __future__ import annotations
 
 import contextlib
-import functools
 import math
 import os
 import sys
@@ -34,6 +33,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from lab.scripted_vehicle import mission_start_ack, recorded_descent
 from pdg_errors import ConfigError
 from protocol.codec import Codec, split_frames
 from protocol.errors import DecodeError
@@ -41,23 +41,14 @@ from protocol.fleet_link import FleetLink, Transport, fleet_link, vehicle_names,
 from protocol.keyfile import write_key
 from protocol.links import SERVICE_SYSTEM_ID
 from protocol.messages import (
-    Announcement,
-    Command,
-    CommandAck,
-    CommandRequest,
-    CommandResult,
     Heartbeat,
     Setpoint,
     StatusText,
-    VehicleState,
 )
 from protocol.signing import Signing, parse_key
-from service.guidance import DEFAULT_LAW, make_law
+from service.guidance import DEFAULT_LAW
 from service.launcher import ServiceProcess, free_port
-from sim_vehicle.announcement import announcement_of
-from sim_vehicle.closed_loop import fly, ic_rng
-from sim_vehicle.json_output import table_stream, write_json
-from sim_vehicle.scenario import load_scenario
+from sim_vehicle.terminal_output import table_stream, write_json
 
 MAX_SYSTEM_ID = SERVICE_SYSTEM_ID - 1
 """Vehicles use system ids 1..249 (250 is the service)."""
@@ -141,31 +132,6 @@ def process_cpu_s(pid: int) -> float:
 # --- the load generator ---------------------------------------------------------------------------
 
 
-@functools.lru_cache(maxsize=1)
-def recorded_states() -> tuple[list[VehicleState], Announcement]:
-    """A descent of the default law (case 1, middle IC) as the states a vehicle would send,
-    and the scenario's announcement."""
-    scenario = load_scenario()
-    case = scenario.case(1)
-    index = len(case.initial_states) // 2
-    tr = fly(
-        make_law(DEFAULT_LAW),
-        scenario.vehicle,
-        scenario.mission,
-        scenario.disturbance,
-        case.initial_states[index],
-        ic_rng(0, 1, index),
-    ).trajectory
-    dry = scenario.vehicle.dry_mass_kg
-    states = [
-        VehicleState(
-            float(tr.t_s[k]), tr.r_m[k], tr.v_m_s[k], float(tr.mass_kg[k]), tr.mass_kg[k] - dry
-        )
-        for k in range(len(tr.t_s))
-    ]
-    return states, announcement_of(scenario.vehicle, scenario.mission)
-
-
 @dataclass
 class _Vehicle:
     index: int
@@ -181,7 +147,8 @@ class LoadGenerator:
     """N replayed vehicles on one :class:`FleetLink`; :meth:`run` plays them in realtime."""
 
     def __init__(self, fleet: FleetLink, n: int, key: bytes | None):
-        self.states, self.announcement = recorded_states()
+        descent = recorded_descent()
+        self.states, self.announcement = descent.states, descent.announcement
         self.dt_s = self.announcement.dt_s
         self.n = n
         self.statustexts = 0
@@ -229,9 +196,8 @@ class LoadGenerator:
                     sent = vehicle.sent.pop(round(msg.time_s * 1000), None)
                     if sent is not None and sent[1]:
                         self.latencies.append(arrived - sent[0])
-                elif isinstance(msg, CommandRequest) and msg.command is Command.MISSION_START:
+                elif (ack := mission_start_ack(msg)) is not None:
                     vehicle.started = True
-                    ack = CommandAck(Command.MISSION_START, CommandResult.ACCEPTED)
                     self._send(vehicle, ack, SERVICE_SYSTEM_ID)
                 elif isinstance(msg, StatusText):
                     self.statustexts += 1

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from lab.scripted_vehicle import mission_start_ack, recorded_descent
 from protocol.codec import CRC_LEN, HEADER_LEN, Codec
 from protocol.dialect.generated import pdg as mav
 from protocol.errors import TransportTimeout
@@ -28,9 +29,7 @@ from protocol.link import MavlinkLink
 from protocol.links import SERVICE_COMPONENT_ID, SERVICE_SYSTEM_ID, VEHICLE_COMPONENT_ID
 from protocol.messages import (
     Command,
-    CommandAck,
     CommandRequest,
-    CommandResult,
     Setpoint,
     VehicleState,
 )
@@ -38,11 +37,10 @@ from protocol.transport import MemoryBus, MemoryTransport
 from service.config import ServiceConfig
 from service.guidance import DEFAULT_LAW
 from service.server import GuidanceServer
-from sim_vehicle.announcement import announcement_of
 from sim_vehicle.closed_loop import ic_rng
-from sim_vehicle.json_output import write_json
 from sim_vehicle.runtime import VehicleConfig, VehicleRuntime
 from sim_vehicle.scenario import load_scenario
+from sim_vehicle.terminal_output import write_json
 
 KINDS = (
     "random_bytes",
@@ -186,7 +184,6 @@ def _drain(link: MavlinkLink) -> list[Any]:
 
 def fuzz_service(count: int, rng: np.random.Generator) -> Tally:
     """The guidance server, one announced vehicle, ``count`` hostile payloads."""
-    scenario = load_scenario()
     bus = MemoryBus()
     server = GuidanceServer(
         ServiceConfig(default_law=DEFAULT_LAW),
@@ -207,9 +204,12 @@ def fuzz_service(count: int, rng: np.random.Generator) -> Tally:
 
     vehicle_ep = bus.endpoint("lander-1")
     vehicle = MavlinkLink(vehicle_ep, Codec(1, VEHICLE_COMPONENT_ID))
-    vehicle.send(announcement_of(scenario.vehicle, scenario.mission))
+    vehicle.send(recorded_descent().announcement)
     pump()
-    vehicle.send(CommandAck(Command.MISSION_START, CommandResult.ACCEPTED))
+    acks = [a for a in map(mission_start_ack, _drain(vehicle)) if a is not None]
+    if not acks:
+        raise RuntimeError("the service did not start the fuzzed vehicle's mission")
+    vehicle.send(acks[0])
     pump()
     _drain(vehicle)
     impostor = Codec(99, VEHICLE_COMPONENT_ID)

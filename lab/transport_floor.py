@@ -22,14 +22,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from lab.capacity import POLL_S, process_cpu_s, recorded_states, slot_time
+from lab.capacity import POLL_S, process_cpu_s, slot_time
+from lab.scripted_vehicle import recorded_descent
 from protocol.codec import Codec
 from protocol.errors import TransportTimeout
 from protocol.fleet_link import FleetLink, Transport, fleet_link, wait_heard
 from protocol.links import LinkOptions, service_transport
 from protocol.signing import Signing, generate_key, parse_key
 from service.launcher import free_port, helper_process, wait_for_line
-from sim_vehicle.json_output import table_stream, write_json
+from sim_vehicle.terminal_output import table_stream, write_json
 
 RATE_HZ = 10.0
 START_TIMEOUT_S = 20.0
@@ -91,7 +92,7 @@ def measure_echo(
 def _state_payload() -> bytes:
     """A state's two frames as a vehicle sends them (signed, with a throwaway key)."""
     codec = Codec(1, 1, Signing(parse_key(generate_key()), 1))
-    states, _ = recorded_states()
+    states = recorded_descent().states
     return b"".join(codec.encode(states[len(states) // 2]))
 
 

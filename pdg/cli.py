@@ -32,6 +32,8 @@ LANDED_HELP = (
 )
 LAB_COMMANDS = ("bench", "capacity", "floor", "fuzz", "compare", "reproduce")
 REALTIME_COMMANDS = {"service", "vehicle", "demo", "faults", "bench", "capacity", "floor"}
+LOGGED_TO_OUT = {"vehicle", "demo", "faults", "bench"}
+"""Commands whose output folder also gets their log, ``OUT/pdg.log``."""
 """Commands whose loops run against the wall clock get the interpreter tuning of
 :func:`_tune_interpreter`."""
 
@@ -734,15 +736,14 @@ def _tune_interpreter() -> None:
 
 def _log_to(args: argparse.Namespace, name: str) -> None:
     """Warnings on the terminal (everything with -v; the long-lived service logs INFO, its
-    stderr being its log); INFO and up also into ``OUT/pdg.log`` where the command has an
-    output folder."""
+    stderr being its log); INFO and up also into ``OUT/pdg.log`` for :data:`LOGGED_TO_OUT`."""
     console = logging.INFO if name == "service" else logging.WARNING
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else console,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     out = getattr(args, "out", None)
-    if isinstance(out, Path):
+    if name in LOGGED_TO_OUT and isinstance(out, Path):
         out.mkdir(parents=True, exist_ok=True)
         handler = logging.FileHandler(out / "pdg.log")
         handler.setLevel(logging.DEBUG if args.verbose else logging.INFO)

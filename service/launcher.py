@@ -23,9 +23,10 @@ UP_LINE = "guidance service up"
 """What the service logs once its loop runs (``service.server``)."""
 
 
-def free_port() -> int:
-    """A loopback TCP port nobody listens on now (for a service's embedded listener)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A loopback port nobody uses now: TCP (a service's embedded zenoh listener) or, with
+    ``socket.SOCK_DGRAM``, UDP."""
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
@@ -36,8 +37,9 @@ class ServiceProcess(Closing):
 
     Signed with ``key_file``, or with the environment's key when that is ``None``; unsigned
     (``--insecure-no-signing``) when ``signed`` is False. ``<name>.toml``, ``<name>.log`` and
-    ``<name>.json`` (stats) are written in ``workdir``. As a context manager it is stopped on
-    leaving (``close``); :meth:`stop` sends SIGTERM and kills it if it outlives the timeout,
+    ``<name>.json`` (stats) are written in ``workdir``; ``config_path`` replaces the TOML (and
+    ``law``). ``env`` is the process's environment (default: this one's). As a context manager
+    it is stopped on leaving (``close``); :meth:`stop` sends SIGTERM and kills it if it outlives the timeout,
     :meth:`kill` ends it at once (a crash).
     """
 
@@ -51,12 +53,15 @@ class ServiceProcess(Closing):
         signed: bool = True,
         transport: Literal["zenoh", "udp"] = "zenoh",
         name: str = "service",
+        config_path: Path | None = None,
+        env: dict[str, str] | None = None,
     ) -> None:
         self.port = port
         self.log_path = workdir / f"{name}.log"
         self.stats_path = workdir / f"{name}.json"
-        toml = workdir / f"{name}.toml"
-        toml.write_text(f'[service]\ndefault_law = "{law}"\n')
+        toml = config_path or workdir / f"{name}.toml"
+        if config_path is None:
+            toml.write_text(f'[service]\ndefault_law = "{law}"\n')
         cmd = [sys.executable, "-m", "pdg.cli", "service", "--config", str(toml)]
         if transport == "udp":
             cmd += ["--transport", "udp", "--udp-service", f"127.0.0.1:{port}"]
@@ -72,7 +77,7 @@ class ServiceProcess(Closing):
                 cmd,
                 stdout=log,
                 stderr=subprocess.STDOUT,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                env={**(os.environ if env is None else env), "PYTHONUNBUFFERED": "1"},
             )
 
     def close(self) -> None:

@@ -39,10 +39,10 @@ from service.guidance import DEFAULT_LAW, LAWS, GuidanceLaw, make_law
 from service.guidance.fuel_optimal import FuelOptimalResult, FuelOptimalSocp
 from sim_vehicle.closed_loop import fly
 from sim_vehicle.dispersion import Dispersion, dispersion_rng, draw, flight_rng
-from sim_vehicle.json_output import table_stream, write_json
 from sim_vehicle.records import Record
 from sim_vehicle.reference import fuel_ratio, solve_reference
 from sim_vehicle.scenario import InitialState, Scenario, load_scenario
+from sim_vehicle.terminal_output import progress_bar, table_stream, write_json
 
 REFERENCE_NODES = 50
 """SOCP intervals (1 s each) of the first reference solve; it is checked at twice as many.
@@ -228,54 +228,28 @@ def chunks_of(config: CampaignConfig, scenario: Scenario, workers: int) -> list[
     ]
 
 
-class Progress:
-    """A one-line progress bar on a text stream, redrawn with carriage returns."""
-
-    def __init__(self, out: TextIO | None, total: int, label: str) -> None:
-        self.out, self.total, self.label = out, total, label
-        self.start = time.perf_counter()
-
-    def update(self, done: int) -> None:
-        if self.out is None:
-            return
-        elapsed = time.perf_counter() - self.start
-        width = 30
-        filled = round(width * done / self.total)
-        eta = elapsed / done * (self.total - done) if done else math.nan
-        eta_text = f"eta {eta:5.0f} s" if math.isfinite(eta) else "eta     ? s"
-        self.out.write(
-            f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] {done}/{self.total} "
-            f"{elapsed:6.0f} s {eta_text}"
-        )
-        self.out.flush()
-
-    def close(self) -> None:
-        if self.out is not None:
-            self.out.write("\n")
-            self.out.flush()
-
-
 def run_campaign(
     config: CampaignConfig, scenario: Scenario, progress: TextIO | None = None
 ) -> list[Record]:
     """Fly every draw; returns the records sorted by draw index."""
     workers = config.workers or os.cpu_count() or 1
     chunks = chunks_of(config, scenario, workers)
-    bar = Progress(progress, config.draws, f"{config.law} seed {config.seed}")
-    bar.update(0)
     records: list[Record] = []
-    if workers == 1:
-        for chunk in chunks:
-            records += fly_chunk(chunk)
-            bar.update(len(records))
-    else:
-        # spawn, not fork: the parent may hold threads (zenoh, BLAS) that fork would not copy
-        with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=get_context("spawn")) as ex:
-            futures = [ex.submit(fly_chunk, chunk) for chunk in chunks]
-            for future in as_completed(futures):
-                records += future.result()
-                bar.update(len(records))
-    bar.close()
+    with progress_bar(progress, config.draws, f"{config.law} seed {config.seed}", "draw") as bar:
+        if workers == 1:
+            for chunk in chunks:
+                done = fly_chunk(chunk)
+                records += done
+                bar.update(len(done))
+        else:
+            # spawn, not fork: the parent may hold threads (zenoh, BLAS) that fork would not copy
+            context = get_context("spawn")
+            with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=context) as ex:
+                futures = [ex.submit(fly_chunk, chunk) for chunk in chunks]
+                for future in as_completed(futures):
+                    done = future.result()
+                    records += done
+                    bar.update(len(done))
     return sorted(records, key=lambda r: r["draw"])
 
 

@@ -35,10 +35,10 @@ from protocol.links import LinkOptions
 from service.guidance import DEFAULT_LAW
 from service.launcher import ServiceProcess, free_port
 from sim_vehicle.app import VehicleRunConfig, fly_runs
-from sim_vehicle.json_output import table_stream, write_json
 from sim_vehicle.reference import add_fuel_ratios, reference_fuels
 from sim_vehicle.runtime import VehicleRuntime
 from sim_vehicle.scenario import Scenario, load_scenario
+from sim_vehicle.terminal_output import table_stream, write_json
 
 EARLY_OUTAGE_START_S = 1.0
 """Early outages start here: the guidance has begun and a hard descent is still at the box

@@ -28,10 +28,10 @@ from service.guidance.problem import Array
 from sim_vehicle.closed_loop import guidance_problem
 from sim_vehicle.disturbance import DisturbanceSample
 from sim_vehicle.dynamics import TruthState, propagate
-from sim_vehicle.json_output import table_stream, write_json
 from sim_vehicle.outcome import Outcome, Trajectory, evaluate
 from sim_vehicle.records import Record
 from sim_vehicle.scenario import InitialState, Scenario, load_scenario
+from sim_vehicle.terminal_output import progress_bar, table_stream, write_json
 
 
 @dataclass(frozen=True)
@@ -217,8 +217,8 @@ def run_reference(
     socp = FuelOptimalSocp(nodes)
     ids = config.cases or tuple(c.id for c in scenario.cases)
     total = sum(len(scenario.case(i).initial_states) for i in ids)
-    done = 0
     out = []
+    bar = progress_bar(progress, total, "reference", "SOCP")
     for case_id in ids:
         case = scenario.case(case_id)
         records = []
@@ -235,13 +235,9 @@ def run_reference(
             wall = time.perf_counter() - start
             check = resimulate(result, scenario, ic) if result.solved else None
             records.append(make_reference_record(case_id, i, ic, result, check, wall))
-            done += 1
-            if progress is not None:
-                progress.write(f"\rreference: {done}/{total} SOCP descents")
-                progress.flush()
+            bar.update()
         out.append((case_id, case.name, records))
-    if progress is not None:
-        progress.write("\n")
+    bar.close()
     return out
 
 

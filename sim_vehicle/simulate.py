@@ -9,9 +9,9 @@ from typing import Any, TextIO
 
 from service.guidance import DEFAULT_LAW, make_law
 from sim_vehicle.closed_loop import EpisodeResult, fly, ic_rng
-from sim_vehicle.json_output import table_stream, write_json
 from sim_vehicle.records import Record, format_case_table, make_record
 from sim_vehicle.scenario import Scenario, load_scenario
+from sim_vehicle.terminal_output import progress_bar, table_stream, write_json
 
 
 @dataclass(frozen=True)
@@ -45,8 +45,8 @@ def run_cases(
     law = make_law(config.law, **config.law_params)
     ids = config.cases or tuple(c.id for c in scenario.cases)
     total = sum(len(scenario.case(i).initial_states) for i in ids)
-    done = 0
     runs = []
+    bar = progress_bar(progress, total, f"{config.law} seed {config.seed}", "descent")
     for case_id in ids:
         case = scenario.case(case_id)
         records, results = [], []
@@ -61,13 +61,9 @@ def run_cases(
             )
             results.append(result)
             records.append(make_record(case_id, i, config.law, config.seed, ic, result))
-            done += 1
-            if progress is not None:
-                progress.write(f"\r{config.law} seed {config.seed}: {done}/{total} descents")
-                progress.flush()
+            bar.update()
         runs.append(CaseRun(case_id, case.name, records, results))
-    if progress is not None:
-        progress.write("\n")
+    bar.close()
     return runs
 
 

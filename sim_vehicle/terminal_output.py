@@ -1,4 +1,5 @@
-"""The JSON edge of every command: records go to a file, or to stdout for ``-``.
+"""What every command shows and writes: records as JSON to a file, or to stdout for ``-``;
+progress as a tqdm bar on stderr.
 
 When the JSON takes stdout, the human-readable tables go to stderr, so that
 ``pdg simulate --json - | jq`` sees JSON alone.
@@ -10,6 +11,8 @@ import json
 import sys
 from pathlib import Path
 from typing import Any, TextIO
+
+from tqdm import tqdm
 
 STDOUT = "-"
 
@@ -31,3 +34,8 @@ def write_json(data: Any, target: str | None) -> None:
     path = Path(target)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
+
+
+def progress_bar(out: TextIO | None, total: int, label: str, unit: str) -> tqdm[Any]:
+    """A progress bar of ``total`` ``unit``s on ``out``; drawn nowhere when ``out`` is None."""
+    return tqdm(total=total, desc=label, unit=f" {unit}", file=out, disable=out is None)
