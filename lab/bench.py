@@ -1,6 +1,6 @@
-"""``pdg bench``: the project's benchmarks in one run, written as JSON and a markdown report.
+"""``pdg lab bench``: the project's benchmarks in one run, written as JSON and a markdown report.
 
-Sections (``--only`` picks some; each is a function returning a :class:`Section`):
+Sections (``--sections`` picks some; each is a function returning a :class:`Section`):
 
 * ``guidance``: microseconds per guidance step for each law (the same recorded descent, case 1
   middle IC, replayed observation by observation; median over repeats of the mean step) with
@@ -13,7 +13,7 @@ Sections (``--only`` picks some; each is a function returning a :class:`Section`
   the whole of case 1 against one service), timed from the vehicles' tlogs.
 * ``campaign``: wall seconds of the Monte Carlo campaign (1000 draws, fuel-optimal reference
   included) on every CPU.
-* ``capacity``: the fleet capacity N of ``pdg capacity`` over zenoh and over UDP (the most
+* ``capacity``: the fleet capacity N of ``pdg lab capacity`` over zenoh and over UDP (the most
   vehicles one service answers at 10 Hz with p99 latency under 20 ms and no failsafe
   trigger), every N tried; and each transport's floor, a bare echo on the service endpoint.
 * ``faults``: the link-fault sweep of ``pdg faults``, flown into ``faults/`` beside the report,
@@ -376,21 +376,21 @@ def _fly_lockstep(
         link=link,
     )
     summaries = fly_all(config, threading.Event())
-    failed = [s.get("error") for s in summaries if s.get("error")]
+    failed = [s.error for s in summaries if s.error is not None]
     if failed:
         raise PdgError(f"lockstep {tag}: {failed[0]}")
     stamps = [
         tlog_descent_wall_s(out / f"{vehicle_name(tag, LOCKSTEP_CASE, ic)}.tlog") for ic in ics
     ]
     wall = max(s[1] for s in stamps) - min(s[0] for s in stamps)
-    sim = max(float(s["t_end_s"]) for s in summaries)
+    sim = max(s.vehicle.outcome.t_end_s for s in summaries if s.vehicle.outcome is not None)
     return {
         "vehicles": len(ics),
         "sim_s": sim,
         "wall_s": wall,
         "x_realtime": sim / wall,
         "vehicle_x_realtime": len(ics) * sim / wall,
-        "landed": sum(bool(s["landed"]) for s in summaries),
+        "landed": sum(s.landed for s in summaries),
     }
 
 
@@ -466,9 +466,9 @@ TRANSPORTS: tuple[Transport, ...] = ("zenoh", "udp")
 
 
 def capacity_section(ctx: Context) -> Section:
-    """The fleet capacity (``pdg capacity``) over zenoh and over UDP: the most replayed vehicles
+    """The fleet capacity (``pdg lab capacity``) over zenoh and over UDP: the most replayed vehicles
     one service answers at 10 Hz with p99 state-to-setpoint latency under 20 ms and no failsafe
-    trigger; and each transport's floor (``pdg capacity --floor``), an echo on the service
+    trigger; and each transport's floor (``pdg lab floor``), an echo on the service
     endpoint at 250, 500 and 1000 vehicles (quick: N = 5 and 10, and an echo of 5, for 2 s each;
     figures meaningless). The zenoh figures keep their top-level keys; UDP's are under
     ``udp``."""
@@ -542,7 +542,7 @@ def _run_fault_sweep(ctx: Context) -> Path:
     from sim_vehicle.fault_sweep import run as run_faults
 
     out = ctx.config.out_dir / "faults"
-    sweep = SweepConfig(out_dir=out)
+    sweep = SweepConfig(out_dir=out, plots_dir=out / "plots")
     if ctx.config.quick:
         sweep = replace(
             sweep,
@@ -635,7 +635,7 @@ def markdown_report(result: dict[str, Any], sections: dict[str, Section]) -> str
     m = result["machine"]
     quick = " Quick mode: figures too noisy to quote." if result["quick"] else ""
     lines = [
-        "# pdg bench",
+        "# pdg lab bench",
         "",
         f"{result['date']}; {m['cpus']} CPUs, Python {m['python']}, {m['platform']}, "
         f"zenoh {m['zenoh']}.{quick}",
@@ -654,7 +654,7 @@ def run(config: BenchConfig) -> int:
         write_key(key_file)
         ctx = Context(config, key_file, work)
         for name in names:
-            print(f"pdg bench: {name} ...", file=sys.stderr)
+            print(f"pdg lab bench: {name} ...", file=sys.stderr)
             sections[name] = SECTIONS[name](ctx)
     result = {
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

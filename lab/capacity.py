@@ -1,4 +1,4 @@
-"""``pdg capacity``: the most vehicles one guidance service answers in realtime at 10 Hz.
+"""``pdg lab capacity``: the most vehicles one guidance service answers in realtime at 10 Hz.
 
 A light load generator plays N vehicles against one real ``pdg service`` subprocess, over zenoh
 (embedded peer mode on loopback, one zenoh session for all N, a publisher per vehicle) or over

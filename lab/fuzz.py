@@ -1,4 +1,4 @@
-"""``pdg fuzz``: hostile input against the service's and the vehicle's MAVLink front ends.
+"""``pdg lab fuzz``: hostile input against the service's and the vehicle's MAVLink front ends.
 
 Each target is the real thing behind an in-memory transport: the guidance server guiding one
 announced vehicle, and a vehicle runtime in mid-descent taking setpoints. Between legitimate

@@ -1,4 +1,4 @@
-"""``pdg capacity --floor``: what the transport alone costs a service, at N vehicles at 10 Hz.
+"""``pdg lab floor``: what the transport alone costs a service, at N vehicles at 10 Hz.
 
 A service that decodes nothing and runs no law still takes one sample in and sends one out per
 state. This holds the service's own endpoint

@@ -17,7 +17,7 @@ import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from pdg_errors import PdgError
 from sim_vehicle import outcome
@@ -36,6 +36,14 @@ LOGGED_TO_OUT = {"vehicle", "demo", "faults", "bench"}
 """Commands whose output folder also gets their log, ``OUT/pdg.log``."""
 """Commands whose loops run against the wall clock get the interpreter tuning of
 :func:`_tune_interpreter`."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line on stderr, exit status 2, like every
+    other bad value (the usage is in ``--help``). Its subcommands' parsers are of this class."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 # -- value types: each raises ArgumentTypeError, which argparse turns into one line, exit 2 --
@@ -276,7 +284,7 @@ def _add_flight(p: argparse.ArgumentParser) -> None:
 
 # -- the parser ----------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="pdg",
         description="Mars powered-descent guidance over MAVLink. Benchmarks and experiments: "
         "pdg lab --help.",

@@ -1,4 +1,5 @@
-"""zenoh key expressions: one MAVLink frame per zenoh sample."""
+"""zenoh key expressions: each vehicle's two streams, one payload of whole MAVLink frames per
+sample (docs/sitl.md, Wire contract)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Plain UDP MAVLink, one frame per datagram: the endpoint ground tools (MAVProxy, MAVSDK) use.
+"""Plain UDP MAVLink, one payload of whole frames per datagram (docs/sitl.md, Wire contract):
+the endpoint ground tools (MAVProxy, MAVSDK) use.
 
 :class:`UdpVehicleTransport` binds ``local`` and sends to ``remote`` (like a SITL autopilot's
 ``udpout``; a ground tool listening there answers to the source address).

@@ -1,4 +1,5 @@
-"""zenoh transport: one MAVLink frame per sample on ``pdg/<vehicle>/mavlink/{out,in}``.
+"""zenoh transport: one payload of whole MAVLink frames per sample, on
+``pdg/<vehicle>/mavlink/{out,in}`` (docs/sitl.md, Wire contract).
 
 :class:`ZenohVehicleTransport` publishes on ``pdg/<name>/mavlink/out`` and hears
 ``pdg/<name>/mavlink/in``. :class:`ZenohServiceTransport` hears every vehicle
@@ -320,7 +321,7 @@ class ZenohServiceTransport(_ZenohEndpoint):
     thread, sleeping ``SERVICE_POLL_S`` (idle: ``SERVICE_IDLE_POLL_S``) between looks while it
     is empty. A Python callback per sample would make zenoh's receive threads take the GIL from
     the service loop for every frame, and each ``put`` of the loop then waits on them: measured
-    with ``pdg capacity`` at 150 vehicles, that left 2 to 10 times as many states answered late.
+    with ``pdg lab capacity`` at 150 vehicles, that left 2 to 10 times as many states answered late.
     """
 
     def __init__(

@@ -8,11 +8,16 @@ heartbeat_s = 1.0
 match = "test-*"
 law = "zemzev"
 params = {}
+
+Each law is built with its params when the file loads, so an unknown gain or a refused value
+is a ConfigError naming its field (``service.default_params``, ``service.vehicles[i].params``)
+before any vehicle connects.
 """
 
 from __future__ import annotations
 
 import fnmatch
+import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -20,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from pdg_errors import ConfigError
-from service.guidance import DEFAULT_LAW, LAWS
+from service.guidance import DEFAULT_LAW, LAWS, make_law
 
 
 @dataclass(frozen=True)
@@ -52,10 +57,16 @@ def _law_name(value: Any, field_name: str, source: str) -> str:
     return value
 
 
-def _params(value: Any, field_name: str, source: str) -> Mapping[str, Any]:
+def _params(law: str, value: Any, field_name: str, source: str) -> Mapping[str, Any]:
+    """``value`` as ``law``'s parameters, checked by building the law with them."""
     if not isinstance(value, Mapping):
         raise ConfigError(field_name, "must be a table", source)
-    return dict(value)
+    params = dict(value)
+    try:
+        make_law(law, **params)
+    except ConfigError as err:
+        raise ConfigError(field_name, err.message, source) from None
+    return params
 
 
 def parse_service_config(data: Mapping[str, Any], source: str = "<config>") -> ServiceConfig:
@@ -63,17 +74,30 @@ def parse_service_config(data: Mapping[str, Any], source: str = "<config>") -> S
         if key != "service":
             raise ConfigError(key, "unknown section; expected [service]", source)
     table = data.get("service", {})
+    if not isinstance(table, Mapping):
+        raise ConfigError("service", "must be a table [service]", source)
     known = {"default_law", "default_params", "heartbeat_s", "vehicles"}
     for key in table:
         if key not in known:
             raise ConfigError(f"service.{key}", f"unknown field; expected {sorted(known)}", source)
     default_law = _law_name(table.get("default_law", DEFAULT_LAW), "service.default_law", source)
-    default_params = _params(table.get("default_params", {}), "service.default_params", source)
+    default_params = _params(
+        default_law, table.get("default_params", {}), "service.default_params", source
+    )
     heartbeat = table.get("heartbeat_s", 1.0)
-    if isinstance(heartbeat, bool) or not isinstance(heartbeat, int | float) or heartbeat <= 0:
-        raise ConfigError("service.heartbeat_s", "must be a positive number", source)
+    if (
+        isinstance(heartbeat, bool)
+        or not isinstance(heartbeat, int | float)
+        or not 0 < heartbeat < math.inf
+    ):
+        raise ConfigError("service.heartbeat_s", "must be a positive finite number", source)
+    vehicles = table.get("vehicles", [])
+    if not isinstance(vehicles, list):
+        raise ConfigError(
+            "service.vehicles", "must be an array of tables [[service.vehicles]]", source
+        )
     rules = []
-    for i, rule in enumerate(table.get("vehicles", [])):
+    for i, rule in enumerate(vehicles):
         path = f"service.vehicles[{i}]"
         if not isinstance(rule, Mapping):
             raise ConfigError(path, "must be a table", source)
@@ -83,12 +107,9 @@ def parse_service_config(data: Mapping[str, Any], source: str = "<config>") -> S
         match = rule.get("match")
         if not isinstance(match, str):
             raise ConfigError(f"{path}.match", "must be a glob string", source)
+        law = _law_name(rule.get("law"), f"{path}.law", source)
         rules.append(
-            LawRule(
-                match,
-                _law_name(rule.get("law"), f"{path}.law", source),
-                _params(rule.get("params", {}), f"{path}.params", source),
-            )
+            LawRule(match, law, _params(law, rule.get("params", {}), f"{path}.params", source))
         )
     return ServiceConfig(default_law, default_params, float(heartbeat), tuple(rules))
 

@@ -1,5 +1,5 @@
-"""A ``pdg service`` subprocess, as ``pdg demo``, ``pdg faults``, ``pdg capacity`` and
-``pdg bench`` run it: its own TOML, log and ``--stats`` JSON, stopped with SIGTERM; and the
+"""A ``pdg service`` subprocess, as ``pdg demo``, ``pdg faults``, ``pdg lab capacity`` and
+``pdg lab bench`` run it: its own TOML, log and ``--stats`` JSON, stopped with SIGTERM; and the
 helper processes (echoes) the benchmarks run beside it."""
 
 from __future__ import annotations
@@ -39,8 +39,8 @@ class ServiceProcess(Closing):
     (``--insecure-no-signing``) when ``signed`` is False. ``<name>.toml``, ``<name>.log`` and
     ``<name>.json`` (stats) are written in ``workdir``; ``config_path`` replaces the TOML (and
     ``law``). ``env`` is the process's environment (default: this one's). As a context manager
-    it is stopped on leaving (``close``); :meth:`stop` sends SIGTERM and kills it if it outlives the timeout,
-    :meth:`kill` ends it at once (a crash).
+    it is stopped on leaving (``close``); :meth:`stop` sends SIGTERM and kills it if it
+    outlives the timeout, :meth:`kill` ends it at once (a crash).
     """
 
     def __init__(

@@ -7,6 +7,7 @@ All vehicles of one process share one zenoh session. Each writes ``<name>.tlog``
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import threading
 import time
@@ -28,7 +29,7 @@ from sim_vehicle.closed_loop import ic_rng
 from sim_vehicle.failsafe import FailsafeConfig
 from sim_vehicle.fleet import can_fly_together, fly_fleet
 from sim_vehicle.ground import GROUND_LINK_ID, GroundStation, ground_params
-from sim_vehicle.runtime import VehicleConfig, VehicleRuntime, write_summary
+from sim_vehicle.runtime import FlightError, VehicleConfig, VehicleRuntime, VehicleSummary
 from sim_vehicle.scenario import InitialState, Scenario, load_scenario
 from sim_vehicle.tlog import TlogWriter
 
@@ -69,7 +70,7 @@ def ground_station(
         return contextlib.nullcontext()
     host, port = config.gcs_udp
     if not 0 < port + ic <= 65535:
-        raise ValueError(f"--gcs-udp port {port} + ic {ic} is not a UDP port")
+        raise ConfigError("--gcs-udp", f"port {port} + IC {ic} is not a UDP port")
     if host == "::1":
         bind = ("::1", 0)
     elif host == "localhost" or host.startswith("127."):
@@ -86,6 +87,44 @@ def link_fault_rng(config: VehicleRunConfig, ic: int) -> np.random.Generator:
     return np.random.default_rng([config.seed, config.case_id, ic, 7])
 
 
+@dataclass(frozen=True)
+class FlightSummary:
+    """One vehicle of a run, as its ``<name>.json`` records it: the runtime's summary with the
+    law, the initial state, the wall time, and the ground endpoint's and injected link
+    faults' counters (None where there were none)."""
+
+    vehicle: VehicleSummary
+    law: str
+    initial: InitialState
+    wall_s: float
+    ground: dict[str, dict[str, int]] | None = None
+    link_faults: dict[str, dict[str, int]] | None = None
+
+    @property
+    def landed(self) -> bool:
+        return self.vehicle.landed
+
+    @property
+    def error(self) -> FlightError | None:
+        return self.vehicle.error
+
+    def as_dict(self) -> dict[str, Any]:
+        record = self.vehicle.as_dict()
+        if self.ground is not None:
+            record["ground"] = self.ground
+        if self.link_faults is not None:
+            record["link_faults"] = self.link_faults
+        record.update(
+            law=self.law,
+            rx0_m=self.initial.rx_m,
+            rz0_m=self.initial.rz_m,
+            vx0_m_s=self.initial.vx_m_s,
+            vz0_m_s=self.initial.vz_m_s,
+            wall_s=self.wall_s,
+        )
+        return record
+
+
 @dataclass
 class Flight:
     """One vehicle of a run: its runtime, and what its summary gets when it ends."""
@@ -96,24 +135,20 @@ class Flight:
     ground: GroundStation | None
     started_s: float
 
-    def finish(self) -> dict[str, Any]:
+    def finish(self) -> FlightSummary:
         """Write the vehicle's JSON summary and trajectory; return the summary."""
         config, runtime = self.config, self.runtime
-        summary = runtime.summary(runtime.error)
-        if self.ground is not None:
-            summary["ground"] = self.ground.counters.as_dict()
-        link_faults = links.link_fault_summary(runtime.link.transport)
-        if link_faults is not None:
-            summary["link_faults"] = link_faults
-        summary.update(
+        summary = FlightSummary(
+            vehicle=runtime.summary(),
             law=config.law_label,
-            rx0_m=self.initial.rx_m,
-            rz0_m=self.initial.rz_m,
-            vx0_m_s=self.initial.vx_m_s,
-            vz0_m_s=self.initial.vz_m_s,
+            initial=self.initial,
             wall_s=time.perf_counter() - self.started_s,
+            ground=None if self.ground is None else self.ground.counters.as_dict(),
+            link_faults=links.link_fault_summary(runtime.link.transport),
         )
-        write_summary(summary, config.out_dir / f"{runtime.config.name}.json")
+        path = config.out_dir / f"{runtime.config.name}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(summary.as_dict(), indent=1) + "\n")
         tr = runtime.lander.trajectory()
         np.savez(
             config.out_dir / f"{runtime.config.name}.npz",
@@ -185,7 +220,7 @@ def per_case(config: VehicleRunConfig, case_ids: Sequence[int] | None) -> list[V
     ids = [c.id for c in scenario.cases] if case_ids is None else list(case_ids)
     out, next_id = [], config.first_system_id
     for case_id in ids:
-        ics = _ics_of(config.ics, scenario, case_id)
+        ics = _ics_of(config.ics, scenario, case_id, config.gcs_udp)
         out.append(
             replace(
                 config,
@@ -198,19 +233,31 @@ def per_case(config: VehicleRunConfig, case_ids: Sequence[int] | None) -> list[V
     return out
 
 
-def _ics_of(ics: tuple[int, ...] | None, scenario: Scenario, case_id: int) -> tuple[int, ...]:
+def _ics_of(
+    ics: tuple[int, ...] | None,
+    scenario: Scenario,
+    case_id: int,
+    gcs_udp: tuple[str, int] | None = None,
+) -> tuple[int, ...]:
     """The IC indexes ``ics`` of case ``case_id`` (``None``: all); an index the case does not
-    have is a :class:`ConfigError` ``ics``."""
+    have is a :class:`ConfigError` ``ics``, and one whose ground port (``gcs_udp`` port + IC)
+    is past 65535 a :class:`ConfigError` ``--gcs-udp``, both before anything is opened."""
     n = len(scenario.case(case_id).initial_states)
     if ics is None:
-        return tuple(range(n))
+        ics = tuple(range(n))
     bad = [i for i in ics if not 0 <= i < n]
     if bad:
         raise ConfigError("ics", f"case {case_id} has ICs 0..{n - 1}; got {bad}")
+    if gcs_udp is not None and ics and gcs_udp[1] + max(ics) > 65535:
+        raise ConfigError(
+            "--gcs-udp",
+            f"IC {max(ics)} would stream to port {gcs_udp[1]} + {max(ics)}, past 65535; "
+            f"use a port <= {65535 - max(ics)}",
+        )
     return ics
 
 
-def fly_all(config: VehicleRunConfig, stop: threading.Event) -> list[dict[str, Any]]:
+def fly_all(config: VehicleRunConfig, stop: threading.Event) -> list[FlightSummary]:
     """Fly every IC of the run; returns the summaries in IC order (see :func:`fly_runs`)."""
     return fly_runs([config], stop)[0]
 
@@ -219,7 +266,7 @@ def fly_runs(
     configs: Sequence[VehicleRunConfig],
     stop: threading.Event,
     watch: Callable[[list[VehicleRuntime]], None] | None = None,
-) -> list[list[dict[str, Any]]]:
+) -> list[list[FlightSummary]]:
     """Fly every IC of every run as one fleet: one thread for all when their transports allow
     (zenoh, one session: the first run's), else a thread each (UDP). The runs may differ in
     everything but the transport (link faults, names, system ids, output folders).
@@ -233,7 +280,7 @@ def fly_runs(
         scenario = load_scenario(config.scenario_path)
         if not config.disturbance:
             scenario = replace(scenario, disturbance=scenario.disturbance.off)
-        ics = _ics_of(config.ics, scenario, config.case_id)
+        ics = _ics_of(config.ics, scenario, config.case_id, config.gcs_udp)
         planned.extend((config, scenario, ic) for ic in ics)
     first = configs[0]
     with contextlib.ExitStack() as stack:
@@ -272,13 +319,8 @@ def run(configs: Sequence[VehicleRunConfig], stop: threading.Event) -> int:
     """``pdg vehicle``: fly every run of ``configs`` as one fleet until done or ``stop``; exit
     code 0 only when every vehicle landed."""
     summaries = [s for run in fly_runs(configs, stop) for s in run]
-    failed = [s for s in summaries if s.get("error") or not s.get("landed")]
     for s in summaries:
-        log.info(
-            "%s: landed=%s miss=%.3g m error=%s",
-            s.get("vehicle", s.get("ic")),
-            s.get("landed"),
-            s.get("miss_m", float("nan")),
-            s.get("error"),
-        )
-    return 0 if not failed else 1
+        outcome = s.vehicle.outcome
+        miss = float("nan") if outcome is None else outcome.miss_m
+        log.info("%s: landed=%s miss=%.3g m error=%s", s.vehicle.vehicle, s.landed, miss, s.error)
+    return 0 if all(s.landed for s in summaries) else 1

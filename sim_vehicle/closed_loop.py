@@ -13,7 +13,7 @@ from service.guidance.problem import GuidanceProblem, Observation
 from sim_vehicle.announcement import announcement_of
 from sim_vehicle.lander import Lander
 from sim_vehicle.outcome import Outcome, Trajectory
-from sim_vehicle.scenario import Disturbance, InitialState, Mission, Scenario, Vehicle
+from sim_vehicle.scenario import Disturbance, InitialState, Mission, Vehicle
 from sim_vehicle.telemetry import NavSample
 
 
@@ -59,18 +59,3 @@ def fly(
         obs = observation_of(lander.report())
     wall = time.perf_counter() - start
     return EpisodeResult(lander.trajectory(), lander.outcome(), wall)
-
-
-def fly_case(law: GuidanceLaw, scenario: Scenario, case_id: int, seed: int) -> list[EpisodeResult]:
-    case = scenario.case(case_id)
-    return [
-        fly(
-            law,
-            scenario.vehicle,
-            scenario.mission,
-            scenario.disturbance,
-            ic,
-            ic_rng(seed, case_id, i),
-        )
-        for i, ic in enumerate(case.initial_states)
-    ]

@@ -16,7 +16,7 @@ import threading
 from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -25,7 +25,7 @@ from protocol.keyfile import run_key_file
 from protocol.links import LinkOptions
 from service.guidance import DEFAULT_LAW
 from service.launcher import ServiceProcess, free_port
-from sim_vehicle.app import VehicleRunConfig, fly_runs, per_case, vehicle_name
+from sim_vehicle.app import FlightSummary, VehicleRunConfig, fly_runs, per_case, vehicle_name
 from sim_vehicle.outcome import Trajectory
 from sim_vehicle.records import format_case_table
 from sim_vehicle.scenario import Scenario, load_scenario
@@ -51,11 +51,11 @@ class DemoConfig:
     """Injected into what each vehicle sends."""
 
 
-def fault_totals(summaries: list[dict[str, Any]]) -> dict[str, dict[str, int]]:
+def fault_totals(summaries: list[FlightSummary]) -> dict[str, dict[str, int]]:
     """The vehicles' injected-fault counters summed per direction (empty: none injected)."""
     totals: dict[str, Counter[str]] = {}
     for summary in summaries:
-        for direction, counts in summary.get("link_faults", {}).items():
+        for direction, counts in (summary.link_faults or {}).items():
             totals.setdefault(direction, Counter()).update(counts)
     return {direction: dict(counts) for direction, counts in totals.items()}
 
@@ -95,35 +95,34 @@ def run(config: DemoConfig) -> int:
     faults = fault_totals(summaries)
     if faults:
         print("injected link faults: " + json.dumps(faults))
-    (out / "records.json").write_text(json.dumps(summaries, indent=1) + "\n")
+    records = [s.as_dict() for s in summaries]
+    (out / "records.json").write_text(json.dumps(records, indent=1) + "\n")
     print(f"outputs in {out} (service log: {service.log_path})", file=sys.stderr)
-    landed = all(s.get("landed") and not s.get("error") for s in summaries)
-    return 0 if landed else 1
+    return 0 if all(s.landed for s in summaries) else 1
 
 
 def _report_case(
     config: DemoConfig,
     scenario: Scenario,
     run: VehicleRunConfig,
-    summaries: list[dict[str, Any]],
+    summaries: list[FlightSummary],
 ) -> None:
     """Print one case's table and errors, and write its figures."""
     case = scenario.case(run.case_id)
-    records = [s for s in summaries if "landed" in s]
+    records = [s.as_dict() for s in summaries if s.vehicle.outcome is not None]
     if records:
         print(format_case_table(run.case_id, case.name, records))
     for s in summaries:
-        if s.get("error"):
-            print(f"vehicle {s.get('vehicle', s.get('ic'))}: {s['error']}", file=sys.stderr)
+        if s.error is not None:
+            print(f"vehicle {s.vehicle.vehicle}: {s.error}", file=sys.stderr)
     if config.plots_dir is None or not records:
         return
     from sim_vehicle.plots import write_case_figures
 
     trajectories = []
-    for s in records:
-        with np.load(
-            run.out_dir / f"{vehicle_name(run.name_prefix, run.case_id, s['ic'])}.npz"
-        ) as z:
+    for record in records:
+        name = vehicle_name(run.name_prefix, run.case_id, record["ic"])
+        with np.load(run.out_dir / f"{name}.npz") as z:
             trajectories.append(
                 Trajectory(z["t_s"], z["r_m"], z["v_m_s"], z["mass_kg"], z["force_n"])
             )

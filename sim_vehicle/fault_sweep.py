@@ -205,7 +205,7 @@ def fly_section(
     config: SweepConfig, section: str, section_cells: Sequence[Cell], dt_s: float
 ) -> list[list[dict[str, Any]]]:
     """Fly every cell of ``section`` in one realtime run (control sample ``dt_s``); the vehicle
-    summaries per cell."""
+    summaries' JSON records per cell, with the section's own fields added."""
     out = config.out_dir / section
     out.mkdir(parents=True, exist_ok=True)
     port = free_port()
@@ -236,7 +236,7 @@ def fly_section(
     services = RestartableService(out, port, config.law, key_file)
     try:
         watch = restart_when(services, config.restart_at_s, stop) if section == "restart" else None
-        summaries = fly_runs(runs, stop, watch)
+        summaries = [[s.as_dict() for s in run] for run in fly_runs(runs, stop, watch)]
     finally:
         stop.set()
         services.stop()

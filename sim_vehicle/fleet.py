@@ -50,7 +50,7 @@ def _guarded(runtime: VehicleRuntime, action: Callable[[], None]) -> None:
     try:
         action()
     except Exception as err:
-        runtime.fail(f"{type(err).__name__}: {err}")
+        runtime.fail(type(err).__name__, str(err))
 
 
 def fly_fleet(

@@ -13,14 +13,13 @@ one thread can fly a whole fleet (:mod:`sim_vehicle.fleet`); ``run`` is the loop
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import threading
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from enum import Enum
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -46,6 +45,7 @@ from sim_vehicle.announcement import announcement_of
 from sim_vehicle.failsafe import FailsafeConfig, Mode, select_mode
 from sim_vehicle.lander import Lander
 from sim_vehicle.onboard_guard import OnboardGuard
+from sim_vehicle.outcome import Outcome
 from sim_vehicle.scenario import InitialState, Scenario
 from sim_vehicle.telemetry import NavSample
 
@@ -78,6 +78,62 @@ class VehicleConfig:
     def __post_init__(self) -> None:
         if not (self.speed > 0 and math.isfinite(self.speed)):
             raise ValueError("speed must be a positive number")
+
+
+@dataclass(frozen=True)
+class FlightError:
+    """Why a flight ended without flying its descent to the end. ``reason`` is a stable label
+    (``no_mission_start``, ``stopped_before_start``, or the exception's class name for a
+    failure inside the loop); ``message`` says what happened."""
+
+    reason: str
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.reason}: {self.message}"
+
+
+@dataclass(frozen=True)
+class VehicleSummary:
+    """What one vehicle's flight did: its identity, why it failed (if it did), its events and
+    counters, and its scored outcome (None before its first control sample)."""
+
+    vehicle: str
+    case: int
+    ic: int
+    seed: int
+    mode: str
+    error: FlightError | None
+    events: tuple[dict[str, Any], ...]
+    failsafe_samples: dict[str, int]
+    counters: dict[str, int]
+    onboard_guard_interventions: int
+    decode_rejections: dict[str, int]
+    outcome: Outcome | None
+
+    @property
+    def landed(self) -> bool:
+        """Flew to the end and landed (the full definition, :mod:`sim_vehicle.outcome`)."""
+        return self.error is None and self.outcome is not None and self.outcome.landed
+
+    def as_dict(self) -> dict[str, Any]:
+        """The JSON record: the fields, with the outcome's merged in."""
+        record: dict[str, Any] = {
+            "vehicle": self.vehicle,
+            "case": self.case,
+            "ic": self.ic,
+            "seed": self.seed,
+            "mode": self.mode,
+            "error": None if self.error is None else asdict(self.error),
+            "events": list(self.events),
+            "failsafe_samples": self.failsafe_samples,
+            "counters": self.counters,
+            "onboard_guard_interventions": self.onboard_guard_interventions,
+            "decode_rejections": self.decode_rejections,
+        }
+        if self.outcome is not None:
+            record.update(self.outcome.as_dict())
+        return record
 
 
 class Phase(Enum):
@@ -138,7 +194,7 @@ class VehicleRuntime:
         self._started = False
         self._aborted = False
         self.events: list[dict[str, Any]] = []
-        self.error: str | None = None
+        self.error: FlightError | None = None
         self._phase = Phase.WAITING
         self._timer = math.inf
         self._start_deadline = math.inf
@@ -312,8 +368,8 @@ class VehicleRuntime:
         if self._phase is Phase.WAITING:
             if now > self._start_deadline:
                 self.fail(
-                    f"TimeoutError: no MISSION_START within {self.config.start_timeout_s} s:"
-                    " is the service up?"
+                    "no_mission_start",
+                    f"no MISSION_START within {self.config.start_timeout_s} s: is the service up?",
                 )
                 return
             self._announce()
@@ -331,16 +387,16 @@ class VehicleRuntime:
     def stop(self, reason: str = "stopped") -> None:
         """End the run now (a stop request): the summary says why."""
         if self._phase is Phase.WAITING:
-            self.fail(f"RuntimeError: {reason} before the mission started")
+            self.fail("stopped_before_start", f"{reason} before the mission started")
         elif self._phase is Phase.DESCENDING:
             self._event(f"run {reason} at sample {self.lander.step_index}", MAV_SEVERITY_WARNING)
             self._finish()
 
     # -- phases ----------------------------------------------------------------------------
-    def fail(self, error: str) -> None:
-        """End the run with ``error`` in its summary."""
-        self.error = error
-        log.error("%s failed: %s", self.config.name, error)
+    def fail(self, reason: str, message: str) -> None:
+        """End the run with a :class:`FlightError` in its summary."""
+        self.error = FlightError(reason, message)
+        log.error("%s failed: %s", self.config.name, self.error)
         self._phase = Phase.DONE
 
     def _finish(self) -> None:
@@ -407,8 +463,8 @@ class VehicleRuntime:
         return self._latest is not None and self._latest.time_s >= sample.time_s
 
     # -- the single-vehicle loop -----------------------------------------------------------
-    def run(self, stop: threading.Event | None = None) -> dict[str, Any]:
-        """Fly to the end on this thread; returns the summary record (also after a failure)."""
+    def run(self, stop: threading.Event | None = None) -> VehicleSummary:
+        """Fly to the end on this thread; returns the summary (also after a failure)."""
         stop = stop or threading.Event()
         try:
             self.start()
@@ -425,33 +481,27 @@ class VehicleRuntime:
                     continue
                 self.on_message(rx)
         except Exception as err:  # the summary must still be written
-            self.fail(f"{type(err).__name__}: {err}")
-        return self.summary(self.error)
+            self.fail(type(err).__name__, str(err))
+        return self.summary()
 
-    def summary(self, error: str | None) -> dict[str, Any]:
+    def summary(self) -> VehicleSummary:
+        """The flight so far (final once :attr:`finished`)."""
         cfg = self.config
-        record: dict[str, Any] = {
-            "vehicle": cfg.name,
-            "case": cfg.case_id,
-            "ic": cfg.ic_index,
-            "seed": cfg.seed,
-            "mode": cfg.mode,
-            "error": error,
-            "events": self.events,
-            "failsafe_samples": dict(self.counters.modes),
-            "counters": dict(self.counters.events),
-            "onboard_guard_interventions": self._guard.interventions,
-            "decode_rejections": dict(self.link.rejections),
-        }
-        if self.lander.step_index > 0:
-            record.update(self.lander.outcome().as_dict())
-        return record
+        return VehicleSummary(
+            vehicle=cfg.name,
+            case=cfg.case_id,
+            ic=cfg.ic_index,
+            seed=cfg.seed,
+            mode=cfg.mode,
+            error=self.error,
+            events=tuple(self.events),
+            failsafe_samples=dict(self.counters.modes),
+            counters=dict(self.counters.events),
+            onboard_guard_interventions=self._guard.interventions,
+            decode_rejections=dict(self.link.rejections),
+            outcome=self.lander.outcome() if self.lander.step_index > 0 else None,
+        )
 
 
 def _observation(sample: NavSample) -> Observation:
     return Observation(sample.time_s, sample.r_m, sample.v_m_s, sample.mass_kg)
-
-
-def write_summary(record: dict[str, Any], path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(record, indent=1) + "\n")

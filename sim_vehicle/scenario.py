@@ -1,7 +1,11 @@
 """Scenario data: vehicle, mission, disturbance and initial conditions, loaded from TOML.
 
 Every field is validated at load time; a bad file raises :class:`pdg_errors.ConfigError`
-naming the offending field (for example ``vehicle.isp_s``).
+naming the offending field (for example ``vehicle.isp_s``). Every number is bounded, so that
+what the dynamics and the laws derive from them (squares of thrust over mass, step counts, the
+announcement's float32 fields) stays finite and allocatable: |x| <= ``MAX_MAGNITUDE``, a
+quantity that must be positive is >= ``MIN_POSITIVE``, and the counts of samples, sub-steps and
+initial states are capped.
 """
 
 from __future__ import annotations
@@ -19,6 +23,17 @@ from pdg_errors import ConfigError
 
 G0_M_S2 = 9.807
 """Standard gravity used to turn specific impulse into exhaust velocity, c = g0 Isp (Sec. 2.1)."""
+
+MAX_MAGNITUDE = 1.0e9
+"""Largest |value| of any scenario number, in its SI unit (the paper's largest is 2e6 N)."""
+MIN_POSITIVE = 1.0e-6
+"""Smallest value of a quantity that must be positive (a mass, a thrust limit, a time step)."""
+MAX_STEPS = 1_000_000
+"""Most control samples in a mission (tf_s / dt_s); the paper's has 500."""
+MAX_SUBSTEPS = 1_000
+"""Most integration sub-steps per control sample; the paper's has 10."""
+MAX_INITIAL_STATES = 100_000
+"""Most initial states in one case; the paper's have 20."""
 
 
 @dataclass(frozen=True)
@@ -104,11 +119,17 @@ class Scenario:
 
 
 def _number(table: Mapping[str, Any], key: str, path: str) -> float:
-    value = table[key]
+    return _value(table[key], f"{path}.{key}")
+
+
+def _value(value: Any, field: str) -> float:
+    """``value`` as a float, if it is a finite number within +-``MAX_MAGNITUDE``."""
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"{path}.{key}", f"must be a number, got {value!r}")
+        raise ConfigError(field, f"must be a number, got {value!r}")
     if not math.isfinite(value):
-        raise ConfigError(f"{path}.{key}", f"must be finite, got {value!r}")
+        raise ConfigError(field, f"must be finite, got {value!r}")
+    if abs(value) > MAX_MAGNITUDE:
+        raise ConfigError(field, f"must lie within +-{MAX_MAGNITUDE:g}, got {value!r}")
     return float(value)
 
 
@@ -139,6 +160,8 @@ def _build(cls: type, table: Any, path: str) -> Any:
 def _positive(path: str, value: float) -> None:
     if value <= 0:
         raise ConfigError(path, f"must be > 0, got {value!r}")
+    if value < MIN_POSITIVE:
+        raise ConfigError(path, f"must be >= {MIN_POSITIVE:g}, got {value!r}")
 
 
 def _validate(vehicle: Vehicle, mission: Mission, disturbance: Disturbance) -> None:
@@ -152,10 +175,16 @@ def _validate(vehicle: Vehicle, mission: Mission, disturbance: Disturbance) -> N
         raise ConfigError("mission.zf_m", f"must be >= 0, got {mission.zf_m!r}")
     if not 0 < mission.glide_slope_deg < 90:
         raise ConfigError("mission.glide_slope_deg", "must lie in (0, 90) degrees from vertical")
-    if mission.substeps < 1:
-        raise ConfigError("mission.substeps", f"must be >= 1, got {mission.substeps!r}")
+    if not 1 <= mission.substeps <= MAX_SUBSTEPS:
+        raise ConfigError(
+            "mission.substeps", f"must lie in 1..{MAX_SUBSTEPS}, got {mission.substeps!r}"
+        )
     if abs(mission.steps * mission.dt_s - mission.tf_s) > 1e-9 * mission.tf_s:
         raise ConfigError("mission.dt_s", "tf_s must be a whole number of control samples")
+    if mission.steps > MAX_STEPS:
+        raise ConfigError(
+            "mission.dt_s", f"tf_s / dt_s is {mission.steps} control samples; at most {MAX_STEPS}"
+        )
     if disturbance.sigma_m_s2 < 0:
         raise ConfigError("disturbance.sigma_m_s2", "must be >= 0")
     if disturbance.frequency_rad_s < 0:
@@ -175,12 +204,14 @@ def _axis_values(spec: Any, path: str) -> list[float]:
         if step <= 0 or stop < start:
             raise ConfigError(path, "range needs step > 0 and stop >= start")
         n = math.floor((stop - start) / step + 1e-9) + 1
+        if n > MAX_INITIAL_STATES:
+            raise ConfigError(path, f"range has {n} values; at most {MAX_INITIAL_STATES}")
         return [start + i * step for i in range(n)]
     if isinstance(spec, list):
         if not spec:
             raise ConfigError(path, "list must not be empty")
-        return [_number({str(i): v}, str(i), path) for i, v in enumerate(spec)]
-    return [_number({"v": spec}, "v", path)]
+        return [_value(v, f"{path}[{i}]") for i, v in enumerate(spec)]
+    return [_value(spec, path)]
 
 
 _STATE_KEYS = ("rx_m", "rz_m", "vx_m_s", "vz_m_s")
@@ -199,9 +230,19 @@ def _initial_states(table: Mapping[str, Any], path: str) -> tuple[InitialState, 
         if missing:
             raise ConfigError(f"{path}.grid.{missing[0]}", "missing grid axis")
         axes = [_axis_values(grid[k], f"{path}.grid.{k}") for k in _STATE_KEYS]
+        n = math.prod(len(axis) for axis in axes)
+        if n > MAX_INITIAL_STATES:
+            raise ConfigError(
+                f"{path}.grid", f"has {n} initial states; at most {MAX_INITIAL_STATES}"
+            )
         states += [InitialState(*combo) for combo in itertools.product(*axes)]
-    for i, row in enumerate(table.get("initial_states", [])):
+    rows = table.get("initial_states", [])
+    if not isinstance(rows, list):
+        raise ConfigError(f"{path}.initial_states", "must be an array of tables")
+    for i, row in enumerate(rows):
         states.append(_build(InitialState, row, f"{path}.initial_states[{i}]"))
+    if len(states) > MAX_INITIAL_STATES:
+        raise ConfigError(path, f"has {len(states)} initial states; at most {MAX_INITIAL_STATES}")
     if not states:
         raise ConfigError(path, "needs a grid or a list of initial_states")
     return tuple(states)

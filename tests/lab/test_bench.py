@@ -1,4 +1,4 @@
-"""``pdg bench``: every section runs and reports positive finite figures. No timing thresholds:
+"""``pdg lab bench``: every section runs and reports positive finite figures. No timing thresholds:
 how fast things are is what the bench measures, never what a test asserts."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The fleet-capacity load generator and its search, and the service's SIGTERM under load.
 
-No speed target is asserted here (``pdg capacity`` measures those); the one timed assertion is
+No speed target is asserted here (``pdg lab capacity`` measures those); the one timed assertion is
 the clean-shutdown requirement: SIGTERM under load exits within 1 s.
 """
 

@@ -1,4 +1,4 @@
-"""``pdg fuzz``: hostile input never crashes the decoders and never becomes a setpoint."""
+"""``pdg lab fuzz``: hostile input never crashes the decoders and never becomes a setpoint."""
 
 from __future__ import annotations
 

@@ -141,9 +141,9 @@ def test_insecure_no_signing_flies_unsigned_and_says_so(
     try:
         link = LinkOptions(port=service.port, no_signing=True)
         config = VehicleRunConfig(case_id=2, ics=(0,), out_dir=tmp_path, link=link)
-        (record,) = fly_all(config, threading.Event())
+        (summary,) = fly_all(config, threading.Event())
     finally:
         service.stop()
-    assert record.get("error") is None, record.get("error")
-    assert record["landed"] is True
+    assert summary.error is None, summary.error
+    assert summary.landed
     assert "MAVLink 2 signing is OFF (--insecure-no-signing)" in service.log_path.read_text()

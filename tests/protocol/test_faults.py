@@ -564,8 +564,8 @@ def test_a_vehicle_lands_through_a_faulty_memory_link() -> None:
     finally:
         stop.set()
         serving.join(5.0)
-    assert summary["error"] is None
-    assert summary["landed"]
+    assert summary.error is None
+    assert summary.landed
     faults = link_fault_summary(transport)
     assert faults is not None
     down, up = faults["downlink"], faults["uplink"]

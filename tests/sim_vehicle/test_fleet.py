@@ -55,11 +55,12 @@ def test_a_lockstep_fleet_on_one_thread_flies_exactly_as_simulate(bus: MemoryBus
     fly_fleet(fleet, threading.Event())
     expected = run_cases(SimulateConfig(law="zemzev", cases=(2,)), SCENARIO)[0].records
     for rt, sim in zip(fleet, expected, strict=False):
-        summary = rt.summary(rt.error)
-        assert summary["error"] is None
-        assert summary["failsafe_samples"] == {"guided": 500}
+        summary = rt.summary()
+        assert summary.error is None
+        assert summary.failsafe_samples == {"guided": 500}
+        record = summary.as_dict()
         for key in ("miss_m", "fuel_kg", "touchdown_speed_m_s", "min_glide_slope_margin_m"):
-            assert summary[key] == sim[key], key
+            assert record[key] == sim[key], key
 
 
 @pytest.mark.timeout(60)
@@ -74,18 +75,39 @@ def test_one_vehicle_failing_does_not_stop_the_others(bus: MemoryBus) -> None:
     flying = runtime(bus, 1)
     fly_fleet([lost, flying], threading.Event())
     assert lost.error is not None
-    assert "MISSION_START" in lost.error
+    assert lost.error.reason == "no_mission_start"
+    assert "MISSION_START" in lost.error.message
     assert flying.error is None
-    assert flying.summary(None)["precise"]
+    outcome = flying.summary().outcome
+    assert outcome is not None
+    assert outcome.precise
 
 
 @pytest.mark.timeout(60)
 def test_a_stop_request_ends_every_vehicle_of_the_fleet(bus: MemoryBus) -> None:
+    """Stop is requested once every vehicle has flown 0.5 s of its descent (the sim clock, so
+    that a loaded machine does not move the moment); each ends within a few samples of it."""
     fleet = [runtime(bus, ic, mode="realtime", speed=1.0) for ic in range(3)]
-    stop = threading.Event()
-    threading.Timer(0.5, stop.set).start()
-    fly_fleet(fleet, stop)
-    for rt in fleet:
+    stop, done = threading.Event(), threading.Event()
+    stopped_at: list[int] = []
+
+    def request_stop() -> None:
+        while not done.is_set():
+            if all(rt.finished or (rt.descent_time_s or 0.0) >= 0.5 for rt in fleet):
+                stopped_at.extend(rt.lander.step_index for rt in fleet)
+                stop.set()
+                return
+            done.wait(0.01)
+
+    requester = threading.Thread(target=request_stop)
+    requester.start()
+    try:
+        fly_fleet(fleet, stop)
+    finally:
+        done.set()
+        requester.join()
+    assert stop.is_set()
+    for rt, at in zip(fleet, stopped_at, strict=True):
         assert rt.finished
-        assert 0 < rt.lander.step_index < 20  # about 0.5 s of a 50 s descent at speed 1
+        assert 5 <= at <= rt.lander.step_index < at + 50  # 500 samples had it not stopped
         assert any("stopped" in e["event"] for e in rt.events)

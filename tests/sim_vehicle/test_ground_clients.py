@@ -609,7 +609,7 @@ def test_a_flown_vehicle_streams_its_trajectory_to_a_gcs(tmp_path: Path, mavlink
             config = VehicleRunConfig(
                 case_id=2, ics=(0,), out_dir=tmp_path, link=link, gcs_udp=gcs.getsockname()
             )
-            (record,) = fly_all(config, threading.Event())
+            (summary,) = fly_all(config, threading.Event())
             gcs.setblocking(False)
             frames = []
             with contextlib.suppress(BlockingIOError):
@@ -617,7 +617,8 @@ def test_a_flown_vehicle_streams_its_trajectory_to_a_gcs(tmp_path: Path, mavlink
                     frames.append(gcs.recv(65535))
     finally:
         service.stop()
-    assert record.get("error") is None, record.get("error")
+    assert summary.error is None, summary.error
+    record = summary.as_dict()
     client = Codec(255, 190, Signing(bytes.fromhex(mavlink_key)))  # verifies what it hears
     messages = [client.decode(frame).message for frame in frames]
     positions = [m for m in messages if isinstance(m, PositionPart)]

@@ -9,8 +9,16 @@ import numpy as np
 import pytest
 
 from pdg_errors import ConfigError, PdgError
-from sim_vehicle.scenario import load_scenario
+from sim_vehicle.scenario import (
+    MAX_MAGNITUDE,
+    MAX_STEPS,
+    MAX_SUBSTEPS,
+    MIN_POSITIVE,
+    load_scenario,
+)
 from tests.scenario_text import PAPER_VEHICLE_AND_MISSION
+
+pytestmark = pytest.mark.timeout(30)
 
 # ---------------------------------------------------------------------------------------------
 # The paper's scenario
@@ -184,6 +192,48 @@ BAD_FILES = {
         "mission",
     ),
     "duplicate-case-ids": (BASE + BASE[BASE.index("[[cases]]") :], "cases"),
+    "huge-thrust": (_edit(BASE, "fx_max_n = 2.0e6", "fx_max_n = 1e300"), "vehicle.fx_max_n"),
+    "huge-negative-target": (
+        _edit(BASE, "zf_m = 0.5\n", "zf_m = 0.5\ntarget_x_m = -1e10\n"),
+        "mission.target_x_m",
+    ),
+    "huge-disturbance": (
+        _edit(BASE, "amplitude_m_s2 = 0.5", "amplitude_m_s2 = 1e12"),
+        "disturbance.amplitude_m_s2",
+    ),
+    "nan-in-a-grid-list": (
+        _edit(BASE, "rz_m = 1500.0", "rz_m = [1500.0, nan]"),
+        "cases[0].grid.rz_m[1]",
+    ),
+    "huge-grid-value": (_edit(BASE, "rz_m = 1500.0", "rz_m = 1e20"), "cases[0].grid.rz_m"),
+    "tiny-wet-mass": (
+        _edit(
+            _edit(BASE, "wet_mass_kg = 56000.0", "wet_mass_kg = 1e-300"),
+            "propellant_kg = 16000.0",
+            "propellant_kg = 1e-301",
+        ),
+        "vehicle.wet_mass_kg",
+    ),
+    "tiny-tf": (
+        _edit(_edit(BASE, "tf_s = 50.0", "tf_s = 1e-12"), "dt_s = 0.1", "dt_s = 1e-13"),
+        "mission.tf_s",
+    ),
+    "too-many-samples": (_edit(BASE, "dt_s = 0.1", "dt_s = 1e-5"), "mission.dt_s"),
+    "too-many-substeps": (_edit(BASE, "substeps = 10", "substeps = 100000"), "mission.substeps"),
+    "zero-substeps": (_edit(BASE, "substeps = 10", "substeps = 0"), "mission.substeps"),
+    "too-long-range": (_edit(BASE, "step = 100.0 }", "step = 1e-6 }"), "cases[0].grid.rx_m"),
+    "too-large-grid": (
+        _edit(
+            _edit(BASE, "rz_m = 1500.0", "rz_m = { start = 1.0, stop = 1000.0, step = 1.0 }"),
+            "vx_m_s = 100.0",
+            "vx_m_s = { start = 1.0, stop = 100.0, step = 1.0 }",
+        ),
+        "cases[0].grid",
+    ),
+    "initial-states-not-an-array": (
+        BASE.split("[[cases]]")[0] + "[[cases]]\nid = 1\ninitial_states = 1\n",
+        "cases[0].initial_states",
+    ),
     "bad-initial-state-key": (
         BASE
         + "\n[[cases]]\nid = 2\ninitial_states = [\n"
@@ -269,3 +319,19 @@ def test_grid_list_axis_is_cartesian(tmp_path: Path) -> None:
     assert {(s.rx_m, s.rz_m) for s in states} == {
         (x, z) for x in (-200.0, -100.0, 0.0, 100.0, 200.0) for z in (1000.0, 1500.0)
     }
+
+
+def test_the_bounds_themselves_are_accepted(tmp_path: Path) -> None:
+    """Values at the bounds load: the limits are inclusive and reach far past the paper."""
+    text = _edit(BASE, "fx_max_n = 2.0e6", f"fx_max_n = {MAX_MAGNITUDE!r}")
+    text = _edit(text, "zf_m = 0.5\n", f"zf_m = 0.5\ntarget_x_m = {-MAX_MAGNITUDE!r}\n")
+    text = _edit(text, "sigma_m_s2 = 0.1", f"sigma_m_s2 = {MIN_POSITIVE!r}")
+    text = _edit(text, "substeps = 10", f"substeps = {MAX_SUBSTEPS}")
+    text = _edit(text, "dt_s = 0.1", f"dt_s = {50.0 / MAX_STEPS!r}")
+    text = _edit(text, "isp_s = 360.0", f"isp_s = {MIN_POSITIVE!r}")
+    scenario = load_scenario(_write(tmp_path, text))
+    assert scenario.vehicle.fx_max_n == MAX_MAGNITUDE
+    assert scenario.mission.target_x_m == -MAX_MAGNITUDE
+    assert scenario.mission.steps == MAX_STEPS
+    assert scenario.mission.substeps == MAX_SUBSTEPS
+    assert scenario.vehicle.isp_s == MIN_POSITIVE
