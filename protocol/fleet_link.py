@@ -16,7 +16,7 @@ import zenoh
 
 from protocol import keys
 from protocol.errors import TransportTimeout
-from protocol.zenoh_transport import ZenohConfig, open_session
+from protocol.zenoh_transport import ZenohConfig, ZenohFleetInbox, open_session
 
 Transport = Literal["zenoh", "udp"]
 INBOX_CAPACITY = 1 << 16
@@ -47,12 +47,13 @@ class FleetLink(Protocol):
 
 
 class ZenohFleet:
-    """A publisher per vehicle on ``pdg/<name>/mavlink/out`` and one subscriber on every
-    vehicle's ``in`` key, all on one session."""
+    """A publisher per vehicle on ``pdg/<name>/mavlink/out``, all on one session, and the
+    process's one :class:`ZenohFleetInbox` on every vehicle's ``in`` key."""
 
     def __init__(self, session: zenoh.Session, names: list[str]) -> None:
         self._index = {name: i for i, name in enumerate(names)}
         self._entities: list[Any] = []
+        self._inbox: ZenohFleetInbox | None = None
         try:
             self._publishers: list[Any] = []
             for name in names:
@@ -61,10 +62,7 @@ class ZenohFleet:
                 )
                 self._entities.append(pub)
                 self._publishers.append(pub)
-            self._subscriber = session.declare_subscriber(
-                keys.ALL_VEHICLES_IN, zenoh.handlers.RingChannel(INBOX_CAPACITY)
-            )
-            self._entities.append(self._subscriber)
+            self._inbox = ZenohFleetInbox(session, INBOX_CAPACITY)
         except BaseException:
             self.close()
             raise
@@ -73,21 +71,23 @@ class ZenohFleet:
         self._publishers[index].put(payload)
 
     def drain(self) -> Iterator[tuple[int, bytes]]:
-        while (sample := self._subscriber.try_recv()) is not None:
-            index = self._index.get(str(sample.key_expr).split("/")[1])
+        assert self._inbox is not None, "drained after close"
+        for name, payload in self._inbox.drain():
+            index = self._index.get(name)
             if index is not None:
-                yield index, sample.payload.to_bytes()
+                yield index, payload
 
     def discard(self) -> int:
-        count = 0
-        while self._subscriber.try_recv() is not None:
-            count += 1
-        return count
+        assert self._inbox is not None, "drained after close"
+        return self._inbox.discard()
 
     def heard(self) -> bool:
         return bool(self._publishers[0].matching_status.matching)
 
     def close(self) -> None:
+        if self._inbox is not None:
+            self._inbox.close()
+            self._inbox = None
         for entity in reversed(self._entities):
             with contextlib.suppress(zenoh.ZError):  # already gone with its session
                 entity.undeclare()

@@ -21,7 +21,7 @@ import contextlib
 import json
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -291,18 +291,34 @@ class ZenohFleetInbox(Closing):
     def register(self, transport: ZenohVehicleTransport) -> None:
         self._vehicles[transport.vehicle_name] = transport
 
-    def pump(self) -> int:
-        """Hand every frame queued so far to its vehicle; returns how many were handed on."""
-        handed = 0
+    def drain(self) -> Iterator[tuple[str, bytes]]:
+        """Every payload queued so far, without waiting: (vehicle name, payload)."""
         while (sample := self._subscriber.try_recv()) is not None:
             if sample.kind != zenoh.SampleKind.PUT:
                 continue
             try:
-                vehicle = self._vehicles[keys.vehicle_of(str(sample.key_expr))]
-            except (KeyError, ValueError):
+                name = keys.vehicle_of(str(sample.key_expr))
+            except ValueError:
                 self.foreign += 1
                 continue
-            vehicle.deliver(sample.payload.to_bytes())
+            yield name, sample.payload.to_bytes()
+
+    def discard(self) -> int:
+        """Take what is queued without reading it; returns how many samples."""
+        count = 0
+        while self._subscriber.try_recv() is not None:
+            count += 1
+        return count
+
+    def pump(self) -> int:
+        """Hand every frame queued so far to its vehicle; returns how many were handed on."""
+        handed = 0
+        for name, payload in self.drain():
+            vehicle = self._vehicles.get(name)
+            if vehicle is None:
+                self.foreign += 1
+                continue
+            vehicle.deliver(payload)
             handed += 1
         return handed
 
