@@ -1,7 +1,10 @@
-"""``pdg vehicle``: one SITL lander per initial condition, each a thread of this process.
+"""The fleet of SITL vehicles, as one entry (``pdg vehicle``, and ``pdg demo`` and ``pdg
+faults`` beneath): one lander per initial condition, its link, tlog and summary.
 
-All vehicles of one process share one zenoh session. Each writes ``<name>.tlog``,
-``<name>.json`` (the same record fields as ``pdg simulate``) and ``<name>.npz`` (trajectory).
+All vehicles of one process share one zenoh session and fly on one thread when their transports
+allow (:mod:`sim_vehicle.fleet`). Each writes ``<name>.tlog``, ``<name>.json`` (a
+:class:`FlightSummary`, with the same outcome fields as ``pdg simulate``) and ``<name>.npz``
+(its trajectory).
 """
 
 from __future__ import annotations
@@ -38,6 +41,10 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class VehicleRunConfig:
+    """One run of the fleet: which descents (scenario, case, ICs, seed), how they are clocked
+    (mode, speed, timeouts, failsafe hold), who they are (name prefix, system ids), where they
+    write, and their link."""
+
     scenario_path: Path | None = None
     case_id: int = 1
     ics: tuple[int, ...] | None = None  # None: every IC of the case
