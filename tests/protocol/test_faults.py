@@ -572,7 +572,10 @@ def test_a_vehicle_lands_through_a_faulty_memory_link() -> None:
     assert down["lost_bernoulli"] > 0
     assert up["lost_bernoulli"] > 0
     assert down["duplicated"] > 0
-    assert up["delayed"] == up["delivered"] > 0
+    # every uplink frame is delayed; one still in its 1-1.5 ms delay when the run ends (the
+    # wall clock: more of them on a loaded machine) is delayed but not delivered
+    assert up["delayed"] >= up["delivered"] > 0
+    assert up["delayed"] - up["delivered"] <= 5
     assert down["corrupted"] > 0
     assert sum(server.link.rejections.values()) > 0  # corrupted frames the service refused
     assert link_fault_summary(bus.endpoint("plain")) is None
