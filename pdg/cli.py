@@ -122,6 +122,19 @@ def _host_port(value: str) -> tuple[str, int]:
     return host or "127.0.0.1", _port(port)
 
 
+def _site(value: str) -> tuple[float, float, float]:
+    parts = value.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError("use LAT,LON,ALT (degrees, degrees, metres)")
+    try:
+        lat, lon, alt = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError("LAT,LON,ALT must be numbers") from None
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
+        raise argparse.ArgumentTypeError("LAT must lie in [-90, 90], LON in [-180, 180]")
+    return lat, lon, alt
+
+
 def _folder(value: str) -> Path:
     path = Path(value)
     if path.exists() and not path.is_dir():
@@ -340,7 +353,23 @@ def build_parser() -> argparse.ArgumentParser:
         "--gcs-udp",
         type=_host_port,
         metavar="HOST:PORT",
-        help="stream telemetry to a ground tool (MAVProxy, QGC, MAVSDK): IC i to PORT + i",
+        help="ground link for MAVProxy, QGC, MAVSDK: the vehicle of IC i streams to "
+        "HOST:PORT+i (IC 0 to PORT itself) and answers requests on its own port, logged and "
+        "in its summary's ground.listen",
+    )
+    p.add_argument(
+        "--gcs-linger",
+        type=_non_negative,
+        default=5.0,
+        metavar="S",
+        help="the ground link stays up S seconds after the descents end (5)",
+    )
+    p.add_argument(
+        "--site",
+        type=_site,
+        metavar="LAT,LON,ALT",
+        help="landing site shown to ground stations, in degrees and metres above the datum "
+        "(default: the scenario's [site], Jezero crater)",
     )
     _add_link(p)
     _add_faults(p)
@@ -404,6 +433,18 @@ def build_parser() -> argparse.ArgumentParser:
     _add_json(p, "the report")
     _add_plots(p)
     p.add_argument("--no-fuel-ratio", action="store_true", help="skip the reference solves")
+
+    p = sub.add_parser("tlog", help="decode a .tlog with the pdg dialect: text, CSV, plots")
+    p.add_argument("file", type=Path, help="the .tlog (pdg vehicle's, MAVProxy's, ...)")
+    p.add_argument(
+        "--types",
+        type=lambda v: frozenset(t.strip().upper() for t in v.split(",") if t.strip()),
+        metavar="NAME,...",
+        help="only these messages (e.g. LOCAL_POSITION_NED,PDG_MASS)",
+    )
+    p.add_argument("--csv", type=_folder, metavar="DIR", help="one CSV per message type")
+    p.add_argument("--plots", type=_folder, metavar="DIR", help="trajectory and thrust PNGs")
+    p.add_argument("--quiet", action="store_true", help="no text dump")
 
     p = sub.add_parser("keygen", help="write a new MAVLink 2 signing key (hex) to FILE")
     p.add_argument("file", type=Path, help="key file to create (mode 0600; never overwritten)")
@@ -590,8 +631,25 @@ def _vehicle(args: argparse.Namespace) -> int:
         out_dir=args.out,
         link=_link_options(args),
         gcs_udp=args.gcs_udp,
+        gcs_linger_s=args.gcs_linger,
+        site=None if args.site is None else _landing_site(args.scenario, args.site),
     )
     return run(per_case(config, args.case), _stop_event())
+
+
+def _landing_site(scenario: Path | None, site: tuple[float, float, float]) -> Any:
+    """``--site`` on the scenario's planet (its radius)."""
+    from sim_vehicle.scenario import load_scenario
+    from sim_vehicle.site import LandingSite
+
+    radius = load_scenario(scenario).site.planet_radius_m
+    return LandingSite(*site, planet_radius_m=radius)
+
+
+def _tlog(args: argparse.Namespace) -> int:
+    from sim_vehicle.tlog_report import TlogConfig, run
+
+    return run(TlogConfig(args.file, args.types, not args.quiet, args.csv, args.plots))
 
 
 def _reference(args: argparse.Namespace) -> int:
@@ -722,6 +780,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "campaign": _campaign,
     "faults": _faults,
     "keygen": _keygen,
+    "tlog": _tlog,
     "bench": _bench,
     "capacity": _capacity,
     "floor": _floor,

@@ -446,7 +446,7 @@ class Codec:
             )
         )
 
-    def encode_raw(self, name: str, **fields: Any) -> bytes:
+    def encode_raw(self, name: str, /, **fields: Any) -> bytes:
         """Escape hatch: any message of the dialect by its MAVLink name, fields as pymavlink
         expects them (char arrays as ``bytes``, no frame conversion). For ground-tool traffic
         only; domain messages go through :meth:`encode`."""

@@ -31,9 +31,10 @@ from service.guidance import DEFAULT_LAW
 from sim_vehicle.closed_loop import ic_rng
 from sim_vehicle.failsafe import FailsafeConfig
 from sim_vehicle.fleet import can_fly_together, fly_fleet
-from sim_vehicle.ground import GROUND_LINK_ID, GroundStation, ground_params
+from sim_vehicle.ground import GROUND_LINK_ID, GroundStation, GroundVehicle, ground_params
 from sim_vehicle.runtime import FlightError, VehicleConfig, VehicleRuntime, VehicleSummary
 from sim_vehicle.scenario import InitialState, Scenario, load_scenario
+from sim_vehicle.site import LandingSite
 from sim_vehicle.tlog import TlogWriter
 
 log = logging.getLogger(__name__)
@@ -62,7 +63,12 @@ class VehicleRunConfig:
     out_dir: Path = Path("out")
     disturbance: bool = True
     link: LinkOptions = field(default_factory=LinkOptions)
-    gcs_udp: tuple[str, int] | None = None  # ground tools: vehicle ic streams to port + ic
+    gcs_udp: tuple[str, int] | None = None
+    """Ground tools: vehicle IC i streams its telemetry to (host, port + i)."""
+    gcs_linger_s: float = 5.0
+    """How long the ground endpoints stay up after the last descent ends [s]."""
+    site: LandingSite | None = None
+    """The landing site ground stations see; None: the scenario's ``[site]``."""
 
 
 def vehicle_name(prefix: str, case_id: int, ic: int) -> str:
@@ -72,7 +78,8 @@ def vehicle_name(prefix: str, case_id: int, ic: int) -> str:
 def ground_station(
     config: VehicleRunConfig, scenario: Scenario, ic: int, system_id: int
 ) -> contextlib.AbstractContextManager[GroundStation | None]:
-    """Vehicle ``ic``'s ground-tool endpoint, streaming to ``gcs_udp`` port + ``ic``; or none."""
+    """Vehicle ``ic``'s ground-tool endpoint, streaming to ``gcs_udp`` port + ``ic``, not yet
+    started; or none."""
     if config.gcs_udp is None:
         return contextlib.nullcontext()
     host, port = config.gcs_udp
@@ -86,7 +93,10 @@ def ground_station(
         bind = ("0.0.0.0", 0)
     params = ground_params(system_id, config.hold_s, scenario)
     signing = config.link.signing(GROUND_LINK_ID)  # signed like the guidance link, or not
-    return GroundStation(system_id, bind, (host, port + ic), signing, params=params)
+    vehicle = GroundVehicle.of(scenario)
+    return GroundStation(
+        system_id, bind, (host, port + ic), signing, params=params, vehicle=vehicle
+    )
 
 
 def link_fault_rng(config: VehicleRunConfig, ic: int) -> np.random.Generator:
@@ -104,7 +114,7 @@ class FlightSummary:
     law: str
     initial: InitialState
     wall_s: float
-    ground: dict[str, dict[str, int]] | None = None
+    ground: dict[str, Any] | None = None
     link_faults: dict[str, dict[str, int]] | None = None
 
     @property
@@ -150,7 +160,7 @@ class Flight:
             law=config.law_label,
             initial=self.initial,
             wall_s=time.perf_counter() - self.started_s,
-            ground=None if self.ground is None else self.ground.counters.as_dict(),
+            ground=None if self.ground is None else _ground_record(self.ground),
             link_faults=links.link_fault_summary(runtime.link.transport),
         )
         path = config.out_dir / f"{runtime.config.name}.json"
@@ -166,6 +176,12 @@ class Flight:
             force_n=tr.force_n,
         )
         return summary
+
+
+def _ground_record(station: GroundStation) -> dict[str, Any]:
+    """The summary's ``ground``: where the endpoint listened and streamed, and its counters."""
+    host, port = station.local_address
+    return {"listen": f"{host}:{port}", "remote": station.remote, **station.counters.as_dict()}
 
 
 def open_flight(
@@ -202,6 +218,10 @@ def open_flight(
     transport = vehicle_transport(config.link, name, session, fleet_inbox)
     stack.enter_context(transport)
     ground = stack.enter_context(ground_station(config, scenario, ic, system_id))
+    if ground is not None:
+        ground.start()  # visible from now on, in standby
+        host, port = ground.local_address
+        log.info("%s: ground link to %s, requests on %s:%d", name, ground.remote, host, port)
     # downlink faults on what the vehicle sends, uplink on what it receives; the wrapper owns
     # only ``transport``, which the stack closes.
     faulty = links.with_link_faults(config.link, transport, link_fault_rng(config, ic))
@@ -287,6 +307,8 @@ def fly_runs(
         scenario = load_scenario(config.scenario_path)
         if not config.disturbance:
             scenario = replace(scenario, disturbance=scenario.disturbance.off)
+        if config.site is not None:
+            scenario = replace(scenario, site=config.site)
         ics = _ics_of(config.ics, scenario, config.case_id, config.gcs_udp)
         planned.extend((config, scenario, ic) for ic in ics)
     first = configs[0]
@@ -319,6 +341,8 @@ def fly_runs(
         if watcher is not None:
             watcher.join()
         summaries = [f.finish() for f in flights]
+        if any(f.ground is not None for f in flights):  # on the ground, still visible
+            stop.wait(max(f.config.gcs_linger_s for f in flights))
     return [[s for s, f in zip(summaries, flights, strict=True) if f.config is c] for c in configs]
 
 

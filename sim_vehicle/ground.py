@@ -1,110 +1,131 @@
 """A UDP MAVLink 2 endpoint for ground tools (MAVProxy, QGroundControl, MAVSDK), apart from the
-guidance link.
+guidance link: what the vehicle shows a ground station, from process start to after touchdown.
 
-The vehicle runtime feeds :meth:`GroundStation.on_sample` once per control sample. The station
-streams HEARTBEAT and SYS_STATUS at 1 Hz (wall clock) and LOCAL_POSITION_NED at up to 10 Hz to
-``remote`` (like an autopilot's ``udpout`` to a GCS) and to every ground tool it has heard
-from, then answers what those tools asked in the meantime. It is read-only: parameters cannot
-be set, a mission cannot be uploaded, and the mission commands the guidance uses
-(MISSION_START, DO_FLIGHTTERMINATION) are DENIED here: they belong to the guidance link.
+Two clocks.
 
-Signing. Ground tools usually hold no key, so with a key configured (``signing``) the station:
+- On the sim clock, fed by the vehicle once per control sample (:meth:`GroundStation.on_sample`):
+  LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ATTITUDE, VFR_HUD and the thrust (NAMED_VALUE_FLOAT
+  ``FX_CMD``, ``FZ_CMD``, ``FX``, ``FZ``: commanded and applied, N, over the sample just flown)
+  every sample, and BATTERY_STATUS (propellant) every sim second. A requested interval is in
+  sim time, so at speed 1 the stream is exactly 10 Hz whatever the wall clock does; the final
+  state of the descent is always sent.
+- On the wall clock, from the station's own thread (:meth:`GroundStation.start`), so that the
+  vehicle is visible before its descent starts and after it ends: HEARTBEAT (1 Hz, and at each
+  mode change), SYS_STATUS and EXTENDED_SYS_STATE (1 Hz), HOME_POSITION and GPS_GLOBAL_ORIGIN
+  (every 5 s, and on request). Requests are answered as they arrive
+  (:mod:`sim_vehicle.ground_services`).
 
-- signs everything it sends (link id :data:`GROUND_LINK_ID`): a keyed GCS can authenticate
-  the telemetry, and unkeyed MAVLink 2 parsers (pymavlink, MAVSDK) read signed frames as usual;
-- accepts a correctly signed frame as from a keyed tool, and rejects frames with a bad
-  signature or a replayed timestamp (counted in ``rejected``, the sender not learned);
-- accepts an unsigned frame as from an unkeyed tool (counted in ``unsigned``), but only for
-  reading: the requests that change what the station does (SET_MESSAGE_INTERVAL, a mission
-  upload or clear) are then DENIED. PARAM_SET is refused READ_ONLY to everyone.
+Modes, landed state, attitude and propellant are those of :mod:`sim_vehicle.ground_view`; the
+geodetic position is :mod:`sim_vehicle.site`'s. Telemetry goes to ``remote`` (like an
+autopilot's ``udpout`` to a GCS on 14550) and to every ground tool heard from recently.
 
-Without ``signing`` (``--insecure-no-signing``) nothing is signed and every request is served.
-
-What it answers is what the clients were seen to send when they connect (see the tests):
-
-- MAVSDK 4: MAV_CMD_REQUEST_MESSAGE for AUTOPILOT_VERSION, then for HOME_POSITION (at about
-  2 Hz until it gets one), MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES when AUTOPILOT_VERSION is
-  slow, PING; its param plugin sends PARAM_REQUEST_READ/LIST/SET (a PARAM_SET is answered
-  with PARAM_ERROR READ_ONLY and the unchanged PARAM_VALUE);
-- MAVProxy: a MAVFTP open of ``@PARAM/param.pck`` (NAKed, so it falls back to
-  PARAM_REQUEST_LIST), MAV_CMD_GET_HOME_POSITION until answered;
-- generally: SET_MESSAGE_INTERVAL for the streamed messages, TIMESYNC, MISSION_REQUEST_LIST
-  (an empty mission).
+Signing. Ground tools usually hold no key, so with a key configured (``signing``) the station
+signs everything it sends (link id :data:`GROUND_LINK_ID`; unkeyed MAVLink 2 parsers read
+signed frames as usual), rejects frames with a bad signature or a replayed timestamp (counted
+in ``rejected``, the sender not learned), and takes an unsigned frame as from an unkeyed tool
+(counted in ``unsigned``) for read-only requests only. Without ``signing``
+(``--insecure-no-signing``) nothing is signed and every request is served.
 
 Frames the codec rejects are counted by reason. A MAVLink 1 frame or one addressed to another
 system still makes its sender a peer, so a tool that starts in MAVLink 1 hears the station's
-MAVLink 2 and switches.
-
-Not thread-safe: one thread (the vehicle's) calls it. Every encoding goes through
-:class:`~protocol.codec.Codec`.
+MAVLink 2 and switches. Every public method is thread-safe (one lock); none raises: failures
+are counted in ``counters.errors``.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import socket
-import struct
+import threading
 import time
 from collections import Counter, OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
 
 from protocol.closing import Closing
-from protocol.codec import Codec, Decoded, Other
+from protocol.codec import Codec, Decoded
+from protocol.dialect.generated import pdg as mav
 from protocol.errors import DecodeError, EncodeError, TransportError, TransportTimeout
-from protocol.messages import (
-    Command,
-    CommandRequest,
-    Heartbeat,
-    StatusText,
-    VehicleState,
-)
+from protocol.messages import StatusText, VehicleState
 from protocol.signing import Signing
 from protocol.udp_transport import UdpServiceTransport, format_peer
+from sim_vehicle.ground_services import (
+    RESULT_ACCEPTED,
+    RESULT_DENIED,
+    RESULT_UNSUPPORTED,
+    GroundServices,
+    decoded_name,
+)
+from sim_vehicle.ground_view import (
+    LANDED_IN_AIR,
+    LANDED_ON_GROUND,
+    FlightMode,
+    pitch_rad,
+    propellant_percent,
+)
 from sim_vehicle.scenario import Scenario
+from sim_vehicle.site import LandingSite, geodetic_of
 
 log = logging.getLogger(__name__)
 
 Address = tuple[str, int]
-Fields = Mapping[str, Any]
 
 GROUND_COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1: MAVSDK looks for an autopilot there
 GROUND_LINK_ID = 0  # vehicle s signs its guidance link as link s (1..255): streams stay apart
 
-# MAVLink ids used here (common.xml).
-_MSG_HEARTBEAT = 0
-_MSG_SYS_STATUS = 1
-_MSG_LOCAL_POSITION_NED = 32
-_MSG_AUTOPILOT_VERSION = 148
-_MSG_HOME_POSITION = 242
-_CMD_GET_HOME_POSITION = 410
-_CMD_REQUEST_MESSAGE = 512
-_CMD_SET_MESSAGE_INTERVAL = 511
-_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
-_RESULT_ACCEPTED, _RESULT_DENIED, _RESULT_UNSUPPORTED = 0, 2, 3
-_MISSION_ACCEPTED, _MISSION_DENIED = 0, 14
-_CAPABILITY_MAVLINK2 = 8192
-_SEVERITY_INFO = 6
-_PARAM_ERROR_READ_ONLY = 5
+EVERY_SAMPLE = 0.0
+"""A sim-clock interval meaning: every control sample."""
+DISABLED = -1.0
+SIM_INTERVALS_S: Mapping[int, float] = {
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: EVERY_SAMPLE,
+    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: EVERY_SAMPLE,
+    mav.MAVLINK_MSG_ID_ATTITUDE: EVERY_SAMPLE,
+    mav.MAVLINK_MSG_ID_VFR_HUD: EVERY_SAMPLE,
+    mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: EVERY_SAMPLE,
+    mav.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+}
+"""Default intervals of the sim-clock streams [sim s]."""
+WALL_INTERVALS_S: Mapping[int, float] = {
+    mav.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    mav.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
+    mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 5.0,
+}
+"""Default intervals of the wall-clock streams [s]; HEARTBEAT is 1 Hz, fixed."""
+HEARTBEAT_S = 1.0
+MIN_WALL_INTERVAL_S = 0.01
+SERVE_POLL_S = 0.1
+"""The station's thread looks at its stop flag at least this often [s]."""
 
-# MAVLink FTP (https://mavlink.io/en/services/ftp.html): payload header and codes.
-_FTP_HEADER = struct.Struct("<HBBBBBBI")
-_FTP_PAYLOAD_LEN = 251
-_FTP_ACK, _FTP_NAK = 128, 129
-_FTP_TERMINATE_SESSION, _FTP_RESET_SESSIONS = 1, 2
-_FTP_READ_OPS = frozenset({3, 4, 5, 14, 15, 16})  # list, open RO, read, CRC, burst read, list+t
-_FTP_ERR_UNKNOWN_COMMAND, _FTP_ERR_FILE_NOT_FOUND = 7, 10
+SENSORS_PRESENT = (
+    mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mav.MAV_SYS_STATUS_SENSOR_GPS
+    | mav.MAV_SYS_STATUS_AHRS
+    | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mav.MAV_SYS_STATUS_SENSOR_BATTERY
+)
+"""What the SITL vehicle simulates: an ideal inertial and absolute navigation solution (the
+truth state, reported as gyro, accelerometer, position fix and AHRS), the controllers that fly
+the setpoints, the engine, and the propellant gauge (as the battery). No magnetometer (Mars
+has no global field), no barometer, no fence."""
+SENSORS_HEALTH = (1 << 31) - 1
+"""Every sensor bit healthy: a bit reads 0 only for an error, so a sensor that is not present
+reads healthy too (MAVProxy's fence and warning modules read the bits regardless)."""
 
-_DEFAULT_INTERVALS_S = {_MSG_LOCAL_POSITION_NED: 0.1, _MSG_SYS_STATUS: 1.0}
-_MISSION_WRITES = frozenset({"MISSION_COUNT", "MISSION_CLEAR_ALL"})
-_MIN_INTERVAL_S = 0.01
+UINT16_UNKNOWN = 0xFFFF
+INT16_UNKNOWN = 0x7FFF
 
 
 def ground_params(system_id: int, hold_s: float, scenario: Scenario) -> dict[str, float]:
-    """The read-only parameters a ground tool lists: identity, failsafe and vehicle limits."""
-    vehicle, mission = scenario.vehicle, scenario.mission
+    """The read-only parameters a ground tool lists: identity, failsafe, vehicle, site."""
+    vehicle, mission, site = scenario.vehicle, scenario.mission, scenario.site
     return {
         "PDG_SYSID": float(system_id),
         "PDG_HOLD_S": float(hold_s),
@@ -115,7 +136,38 @@ def ground_params(system_id: int, hold_s: float, scenario: Scenario) -> dict[str
         "PDG_FZ_MAX_N": vehicle.fz_max_n,
         "PDG_TF_S": mission.tf_s,
         "PDG_DT_S": mission.dt_s,
+        "PDG_SITE_LAT": site.latitude_deg,
+        "PDG_SITE_LON": site.longitude_deg,
+        "PDG_SITE_ALT_M": site.altitude_m,
     }
+
+
+@dataclass(frozen=True)
+class GroundVehicle:
+    """What the station needs to know of the vehicle: its site, initial propellant (for the
+    percentage), largest vertical thrust (VFR_HUD's throttle) and control step."""
+
+    site: LandingSite = field(default_factory=LandingSite)
+    propellant_kg: float = 0.0
+    fz_max_n: float = 0.0
+    dt_s: float = 0.1
+
+    @staticmethod
+    def of(scenario: Scenario) -> GroundVehicle:
+        v = scenario.vehicle
+        return GroundVehicle(scenario.site, v.propellant_kg, v.fz_max_n, scenario.mission.dt_s)
+
+
+@dataclass(frozen=True)
+class GroundSample:
+    """One control sample as the station streams it: the state, and the thrust commanded and
+    applied over the sample just flown (None before the first); ``final``: the last state of
+    the descent."""
+
+    state: VehicleState
+    commanded_n: tuple[float, float] | None = None
+    applied_n: tuple[float, float] | None = None
+    final: bool = False
 
 
 @dataclass
@@ -127,7 +179,7 @@ class GroundCounters:
     answered: Counter[str] = field(default_factory=Counter)
     """Requests answered, by the request's name (COMMAND_LONG as ``COMMAND_LONG:<id>``)."""
     ignored: Counter[str] = field(default_factory=Counter)
-    """Decoded frames that ask for nothing or for what does not exist (unknown parameter)."""
+    """Decoded frames that ask for nothing this station serves."""
     rejected: Counter[str] = field(default_factory=Counter)
     """Frames the codec refused, by :class:`~protocol.errors.DecodeError` reason."""
     unsigned: Counter[str] = field(default_factory=Counter)
@@ -135,42 +187,10 @@ class GroundCounters:
     sent: Counter[str] = field(default_factory=Counter)
     """Frames sent, by message name (once per destination)."""
     errors: Counter[str] = field(default_factory=Counter)
-    """``send``, ``encode`` or ``internal`` failures, none of which leave :meth:`on_sample`."""
+    """``send``, ``recv``, ``encode`` or ``internal`` failures."""
 
     def as_dict(self) -> dict[str, dict[str, int]]:
         return {name: dict(sorted(c.items())) for name, c in vars(self).items()}
-
-
-_DOMAIN_NAMES = {
-    "Heartbeat": "HEARTBEAT",
-    "CommandRequest": "COMMAND_LONG",
-    "CommandAck": "COMMAND_ACK",
-    "StatusText": "STATUSTEXT",
-    "Setpoint": "SET_POSITION_TARGET_LOCAL_NED",
-    "GuidanceDiagnostics": "PDG_GUIDANCE_DIAG",
-    "PositionPart": "LOCAL_POSITION_NED",
-    "MassPart": "PDG_MASS",
-    "VehiclePart": "PDG_VEHICLE",
-    "MissionPart": "PDG_MISSION",
-}
-
-
-def _message_name(decoded: Decoded) -> str:
-    msg = decoded.message
-    if isinstance(msg, Other):
-        return msg.name
-    return _DOMAIN_NAMES.get(type(msg).__name__, type(msg).__name__)
-
-
-def _int_param(value: Any) -> int | None:
-    """A COMMAND_LONG float parameter as an int, or None when it is not a finite whole number."""
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        return None
-    if not math.isfinite(number) or number != int(number):
-        return None
-    return int(number)
 
 
 def _resolve(address: Address, family: socket.AddressFamily) -> str:
@@ -183,17 +203,16 @@ def _resolve(address: Address, family: socket.AddressFamily) -> str:
 
 
 class GroundStation(Closing):
-    """A ground-tool endpoint for vehicle ``system_id``: a context manager owning one UDP socket.
+    """A ground-tool endpoint for vehicle ``system_id``: a context manager owning one UDP socket
+    and, once :meth:`start` is called, one thread.
 
     ``bind``: the local address (port 0: a free one, see :attr:`local_address`). ``remote``:
     where telemetry goes unasked, typically a GCS listening on 14550; None sends only to tools
     that have sent something here. ``signing``: the key and link id to sign with and verify
-    (module docstring); None: unsigned. :attr:`codec` is ``Codec(system_id, 1, signing)``,
-    separate from the guidance link's. ``params``: the read-only
-    parameters, in index order (default: just ``PDG_SYSID``). ``clock``: wall time for the
-    stream rates, ``time.monotonic`` by default. Tools not heard from for ``peer_timeout_s``
-    are dropped; at most ``max_peers`` are kept, and at most ``max_frames_per_sample`` frames
-    are read per sample, so one sample's cost stays bounded under a flood.
+    (module docstring); None: unsigned. ``params``: the read-only parameters, in index order
+    (default: just ``PDG_SYSID``). ``clock``: wall time for the wall-clock streams. Tools not
+    heard from for ``peer_timeout_s`` are dropped; at most ``max_peers`` are kept, and at most
+    ``max_frames_per_poll`` frames are read per turn, so a flood cannot starve the streams.
     """
 
     def __init__(
@@ -204,25 +223,25 @@ class GroundStation(Closing):
         signing: Signing | None = None,
         *,
         params: Mapping[str, float] | None = None,
+        vehicle: GroundVehicle = GroundVehicle(),
         clock: Callable[[], float] = time.monotonic,
         peer_timeout_s: float = 10.0,
         max_peers: int = 8,
-        max_frames_per_sample: int = 64,
+        max_frames_per_poll: int = 64,
     ) -> None:
         self.codec = Codec(system_id, GROUND_COMPONENT_ID, signing)
         # With a key, unsigned frames are read again by a codec that checks no signature.
         self._unkeyed = None if signing is None else Codec(system_id, GROUND_COMPONENT_ID)
         if params is None:
             params = {"PDG_SYSID": float(system_id)}
-        self._params = tuple((str(k), float(v)) for k, v in params.items())
-        self._param_index = {name: i for i, (name, _) in enumerate(self._params)}
-        for name, value in self._params:
-            self.codec.encode_param_value(name, value, 0, 1)  # fail here, not per request
+        self.services = GroundServices(self.codec, params, self, self._send)
+        self.vehicle = vehicle
         self._clock = clock
         self._peer_timeout_s = peer_timeout_s
         self._max_peers = max_peers
-        self._max_frames = max_frames_per_sample
+        self._max_frames = max_frames_per_poll
         self.counters = GroundCounters()
+        self._lock = threading.RLock()
         self._transport = UdpServiceTransport(bind)
         try:
             host = self._transport.local_address[0]
@@ -232,10 +251,17 @@ class GroundStation(Closing):
             self._transport.close()
             raise
         self._peers: OrderedDict[str, float] = OrderedDict()
-        self._intervals_s = dict(_DEFAULT_INTERVALS_S)
-        self._last_sent: dict[int, float] = {}
-        self._mode: str | None = None
+        self._sim_intervals = dict(SIM_INTERVALS_S)
+        self._wall_intervals = dict(WALL_INTERVALS_S)
+        self._next_sim_ms: dict[int, int] = {}
+        self._last_wall: dict[int, float] = {}
+        self._mode = FlightMode.STANDBY
+        self._landed_state = FlightMode.STANDBY.value.landed_state
+        self._last: GroundSample | None = None
+        self._pitch: tuple[int, float] | None = None  # (time_ms, rad) of the last ATTITUDE
         self._closed = False
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
 
     # --- public -------------------------------------------------------------------------------
 
@@ -247,65 +273,386 @@ class GroundStation(Closing):
     @property
     def peers(self) -> tuple[str, ...]:
         """The ground tools heard from recently, as ``"host:port"``."""
-        return tuple(self._peers)
+        with self._lock:
+            return tuple(self._peers)
 
-    def on_sample(self, state: VehicleState, mode: str) -> None:
-        """Stream telemetry for ``state`` (flown in failsafe ``mode``) and answer requests.
+    @property
+    def mode(self) -> FlightMode:
+        return self._mode
 
-        Never raises: failures are counted in :attr:`counters` ``.errors``.
-        """
-        if self._closed:
-            return
-        try:
-            now = self._clock()
-            self._drain(now)
-            self._stream(state, mode, now)
-        except Exception:  # the vehicle loop must never see a ground-tool failure
-            if not self.counters.errors["internal"]:
-                log.exception("ground station %d failed", self.codec.system_id)
-            self.counters.errors["internal"] += 1
+    def start(self) -> None:
+        """Serve on a thread of its own until :meth:`close`: requests as they arrive, and the
+        wall-clock streams."""
+        if self._thread is None and not self._closed:
+            self._thread = threading.Thread(
+                target=self._serve, name=f"ground-{self.codec.system_id}", daemon=True
+            )
+            self._thread.start()
 
     def poll(self) -> None:
-        """Answer pending requests without streaming (e.g. while waiting for the mission)."""
-        if self._closed:
-            return
-        try:
-            self._drain(self._clock())
-        except Exception:
-            self.counters.errors["internal"] += 1
+        """One turn of what the thread does: answer pending requests, send what is due."""
+        self._guarded(self._turn)
+
+    def on_sample(self, sample: GroundSample) -> None:
+        """Stream one control sample (sim clock: module docstring)."""
+        self._guarded(lambda: self._stream(sample))
+
+    def set_mode(self, mode: FlightMode, *, on_ground: bool | None = None) -> None:
+        """The vehicle's mode now; a change goes out at once in a HEARTBEAT and an
+        EXTENDED_SYS_STATE. ``on_ground`` overrides the mode's landed state (an ended descent
+        is on the ground only if it reached its end)."""
+
+        def change() -> None:
+            landed = mode.value.landed_state
+            if on_ground is not None:
+                landed = LANDED_ON_GROUND if on_ground else LANDED_IN_AIR
+            if mode is self._mode and landed == self._landed_state:
+                return
+            self._mode, self._landed_state = mode, landed
+            now = self._clock()
+            self._broadcast(self._heartbeat(), "HEARTBEAT")
+            self._last_wall[mav.MAVLINK_MSG_ID_HEARTBEAT] = now
+            self._broadcast(self._extended_sys_state(), "EXTENDED_SYS_STATE")
+
+        self._guarded(change)
+
+    def status_text(self, severity: int, text: str) -> None:
+        """A STATUSTEXT to every ground tool (the vehicle's events)."""
+
+        def send() -> None:
+            for frame in self.codec.encode(StatusText(severity, text)):
+                self._broadcast(frame, "STATUSTEXT")
+
+        self._guarded(send)
 
     def close(self) -> None:
         self._closed = True
-        self._transport.close()
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5 * SERVE_POLL_S + 1.0)
+        with self._lock:
+            self._transport.close()
 
-    # --- streaming ----------------------------------------------------------------------------
+    # --- the thread -------------------------------------------------------------------------
 
-    def _due(self, msg_id: int, interval_s: float, now: float) -> bool:
-        last = self._last_sent.get(msg_id)
-        if interval_s < 0.0 or (last is not None and now - last < interval_s - 1e-9):
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            self.poll()
+            wait = min(self._seconds_to_next_wall(), SERVE_POLL_S)
+            try:
+                datagram = self._transport.recv(max(wait, 0.0))
+            except TransportTimeout:
+                continue
+            except TransportError:
+                if self._stop.is_set():
+                    return
+                with self._lock:
+                    self.counters.errors["recv"] += 1
+                self._stop.wait(SERVE_POLL_S)
+                continue
+            self._guarded(functools.partial(self._handle, datagram.payload, datagram.peer,
+                                            self._clock()))  # fmt: skip
+
+    def _seconds_to_next_wall(self) -> float:
+        with self._lock:
+            now = self._clock()
+            due = [self._last_wall.get(mav.MAVLINK_MSG_ID_HEARTBEAT, -math.inf) + HEARTBEAT_S]
+            for msg_id, interval in self._wall_intervals.items():
+                if interval > 0.0:
+                    due.append(self._last_wall.get(msg_id, -math.inf) + interval)
+            return min(due) - now
+
+    def _guarded(self, action: Callable[[], None]) -> None:
+        if self._closed:
+            return
+        with self._lock:
+            try:
+                action()
+            except Exception:  # the vehicle must never see a ground-tool failure
+                if not self.counters.errors["internal"]:
+                    log.exception("ground station %d failed", self.codec.system_id)
+                self.counters.errors["internal"] += 1
+
+    def _turn(self) -> None:
+        now = self._clock()
+        self._drain(now)
+        self._expire_peers(now)
+        if self._wall_due(mav.MAVLINK_MSG_ID_HEARTBEAT, HEARTBEAT_S, now):
+            self._broadcast(self._heartbeat(), "HEARTBEAT")
+        for msg_id, interval in self._wall_intervals.items():
+            if self._wall_due(msg_id, interval, now):
+                self._broadcast(self._wall_message(msg_id), mav.mavlink_map[msg_id].msgname)
+
+    def _wall_due(self, msg_id: int, interval_s: float, now: float) -> bool:
+        last = self._last_wall.get(msg_id)
+        if interval_s <= 0.0 or (last is not None and now - last < interval_s - 1e-9):
             return False
-        self._last_sent[msg_id] = now
+        self._last_wall[msg_id] = now
         return True
 
-    def _stream(self, state: VehicleState, mode: str, now: float) -> None:
-        self._expire_peers(now)
-        if self._due(_MSG_HEARTBEAT, 1.0, now):
-            for frame in self.codec.encode(Heartbeat(is_guidance=False, active=True)):
-                self._broadcast(frame, "HEARTBEAT")
-        if mode != self._mode:
-            self._mode = mode
-            for frame in self.codec.encode(StatusText(_SEVERITY_INFO, f"mode: {mode}")):
-                self._broadcast(frame, "STATUSTEXT")
-        if self._due(_MSG_SYS_STATUS, self._intervals_s[_MSG_SYS_STATUS], now):
-            self._broadcast(self.codec.encode_sys_status(), "SYS_STATUS")
-        if self._due(_MSG_LOCAL_POSITION_NED, self._intervals_s[_MSG_LOCAL_POSITION_NED], now):
+    # --- the sim-clock streams ----------------------------------------------------------------
+
+    def _sim_due(self, msg_id: int, t_ms: int, final: bool) -> bool:
+        interval = self._sim_intervals[msg_id]
+        if interval < 0.0:
+            return False
+        if final or interval == EVERY_SAMPLE:
+            return True
+        step = max(round(interval * 1000.0), 1)
+        nxt = self._next_sim_ms.get(msg_id)
+        if nxt is not None and t_ms < nxt:
+            return False
+        nxt = t_ms + step if nxt is None or nxt + step <= t_ms else nxt + step
+        self._next_sim_ms[msg_id] = nxt
+        return True
+
+    def _stream(self, sample: GroundSample) -> None:
+        self._last = sample
+        t_ms = round(sample.state.time_s * 1000.0)
+        for msg_id, encode in self._SIM_ENCODERS.items():
+            if not self._sim_due(msg_id, t_ms, sample.final):
+                continue
             try:
-                frame = self.codec.encode_position(state)
-            except EncodeError:
+                frames = encode(self, sample)
+            except (EncodeError, ValueError, OverflowError):  # non-finite, or past the field
                 self.counters.errors["encode"] += 1
-                del self._last_sent[_MSG_LOCAL_POSITION_NED]  # the next sample may do better
-            else:
-                self._broadcast(frame, "LOCAL_POSITION_NED")
+                self._next_sim_ms.pop(msg_id, None)  # the next sample may do better
+                continue
+            name = mav.mavlink_map[msg_id].msgname
+            for frame in frames:
+                self._broadcast(frame, name)
+
+    def _local_position(self, sample: GroundSample) -> list[bytes]:
+        return [self.codec.encode_position(sample.state)]
+
+    def _global_position(self, sample: GroundSample) -> list[bytes]:
+        s = sample.state
+        g = geodetic_of(self.vehicle.site, float(s.r_m[0]), float(s.r_m[1]))
+        vx, vz = float(s.v_m_s[0]), float(s.v_m_s[1])
+        return [
+            self.codec.encode_raw(
+                "GLOBAL_POSITION_INT",
+                time_boot_ms=round(s.time_s * 1000.0),
+                lat=round(g.latitude_deg * 1e7),
+                lon=round(g.longitude_deg * 1e7),
+                alt=round(g.altitude_m * 1000.0),
+                relative_alt=round(float(s.r_m[1]) * 1000.0),
+                vx=round(vx * 100.0),
+                vy=0,
+                vz=round(-vz * 100.0),
+                hdg=0,  # heading north, downrange (sim_vehicle.ground_view)
+            )
+        ]
+
+    def _attitude(self, sample: GroundSample) -> list[bytes]:
+        t_ms = round(sample.state.time_s * 1000.0)
+        pitch = 0.0 if sample.applied_n is None else pitch_rad(*sample.applied_n)
+        rate = 0.0
+        if self._pitch is not None and t_ms > self._pitch[0]:
+            rate = (pitch - self._pitch[1]) / ((t_ms - self._pitch[0]) / 1000.0)
+        self._pitch = (t_ms, pitch)
+        return [
+            self.codec.encode_raw(
+                "ATTITUDE", time_boot_ms=t_ms, roll=0.0, pitch=pitch, yaw=0.0,
+                rollspeed=0.0, pitchspeed=rate, yawspeed=0.0,
+            )
+        ]  # fmt: skip
+
+    def _vfr_hud(self, sample: GroundSample) -> list[bytes]:
+        s = sample.state
+        fz = 0.0 if sample.applied_n is None else sample.applied_n[1]
+        fz_max = self.vehicle.fz_max_n
+        throttle = 0 if fz_max <= 0.0 else max(0, min(100, round(100.0 * fz / fz_max)))
+        speed = float(math.hypot(*s.v_m_s))
+        return [
+            self.codec.encode_raw(
+                "VFR_HUD",
+                airspeed=speed,
+                groundspeed=abs(float(s.v_m_s[0])),
+                heading=0,
+                throttle=throttle,
+                alt=self.vehicle.site.altitude_m + float(s.r_m[1]),
+                climb=float(s.v_m_s[1]),
+            )
+        ]
+
+    def _thrust(self, sample: GroundSample) -> list[bytes]:
+        if sample.commanded_n is None or sample.applied_n is None:
+            return []
+        t_ms = round(sample.state.time_s * 1000.0)
+        values = (*sample.commanded_n, *sample.applied_n)
+        return [
+            self.codec.encode_raw("NAMED_VALUE_FLOAT", time_boot_ms=t_ms, name=name, value=value)
+            for name, value in zip((b"FX_CMD", b"FZ_CMD", b"FX", b"FZ"), values, strict=True)
+        ]
+
+    def _percent(self) -> int:
+        if self._last is None or self.vehicle.propellant_kg <= 0.0:
+            return -1
+        return propellant_percent(self._last.state.propellant_kg, self.vehicle.propellant_kg)
+
+    def _battery(self, sample: GroundSample) -> list[bytes]:
+        return [
+            self.codec.encode_raw(
+                "BATTERY_STATUS",
+                id=0,
+                battery_function=mav.MAV_BATTERY_FUNCTION_PROPULSION,
+                type=mav.MAV_BATTERY_TYPE_UNKNOWN,
+                temperature=INT16_UNKNOWN,
+                voltages=[UINT16_UNKNOWN] * 10,
+                current_battery=-1,
+                current_consumed=-1,
+                energy_consumed=-1,
+                battery_remaining=self._percent(),
+                time_remaining=0,
+                charge_state=mav.MAV_BATTERY_CHARGE_STATE_OK,
+                voltages_ext=[0, 0, 0, 0],
+                mode=0,
+                fault_bitmask=0,
+            )
+        ]
+
+    _SIM_ENCODERS: Mapping[int, Callable[[GroundStation, GroundSample], list[bytes]]] = {
+        mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: _local_position,
+        mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: _global_position,
+        mav.MAVLINK_MSG_ID_ATTITUDE: _attitude,
+        mav.MAVLINK_MSG_ID_VFR_HUD: _vfr_hud,
+        mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: _thrust,
+        mav.MAVLINK_MSG_ID_BATTERY_STATUS: _battery,
+    }
+
+    # --- the wall-clock messages --------------------------------------------------------------
+
+    def _heartbeat(self) -> bytes:
+        mode = self._mode
+        return self.codec.encode_raw(
+            "HEARTBEAT",
+            type=mav.MAV_TYPE_ROCKET,
+            autopilot=mav.MAV_AUTOPILOT_GENERIC,
+            base_mode=mode.base_mode,
+            custom_mode=mode.custom_mode,
+            system_status=mode.value.system_status,
+            mavlink_version=3,
+        )
+
+    def _sys_status(self) -> bytes:
+        return self.codec.encode_raw(
+            "SYS_STATUS",
+            onboard_control_sensors_present=SENSORS_PRESENT,
+            onboard_control_sensors_enabled=SENSORS_PRESENT,
+            onboard_control_sensors_health=SENSORS_HEALTH,
+            load=0,
+            voltage_battery=UINT16_UNKNOWN,
+            current_battery=-1,
+            battery_remaining=self._percent(),
+            drop_rate_comm=0,
+            errors_comm=0,
+            errors_count1=0,
+            errors_count2=0,
+            errors_count3=0,
+            errors_count4=0,
+        )
+
+    def _extended_sys_state(self) -> bytes:
+        return self.codec.encode_raw(
+            "EXTENDED_SYS_STATE", vtol_state=mav.MAV_VTOL_STATE_UNDEFINED,
+            landed_state=self._landed_state,
+        )  # fmt: skip
+
+    def _home_position(self) -> bytes:
+        """Home is the landing site: the local frame's origin, at the site's coordinates."""
+        return self.codec.encode_raw(
+            "HOME_POSITION",
+            **self._site_fields(),
+            x=0.0,
+            y=0.0,
+            z=0.0,
+            q=[1.0, 0.0, 0.0, 0.0],
+            approach_x=0.0,
+            approach_y=0.0,
+            approach_z=0.0,
+        )
+
+    def _gps_global_origin(self) -> bytes:
+        return self.codec.encode_raw("GPS_GLOBAL_ORIGIN", **self._site_fields())
+
+    def _site_fields(self) -> dict[str, int]:
+        """The site as HOME_POSITION and GPS_GLOBAL_ORIGIN carry it: degE7 and mm."""
+        site = self.vehicle.site
+        return {
+            "latitude": round(site.latitude_deg * 1e7),
+            "longitude": round(site.longitude_deg * 1e7),
+            "altitude": round(site.altitude_m * 1000.0),
+        }
+
+    def _wall_message(self, msg_id: int) -> bytes:
+        return {
+            mav.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
+            mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
+            mav.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
+            mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self._gps_global_origin,
+        }[msg_id]()
+
+    # --- Streams: what the services ask of the station ----------------------------------------
+
+    def set_interval(self, msg_id: int | None, interval_us: int | None) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 off, 0 default, else microseconds (sim time for the
+        sim-clock streams)."""
+        table, defaults = self._table_of(msg_id)
+        if table is None or msg_id is None:
+            return RESULT_UNSUPPORTED
+        if interval_us is None:
+            return RESULT_DENIED
+        if interval_us == 0:
+            table[msg_id] = defaults[msg_id]
+        elif interval_us < 0:
+            table[msg_id] = DISABLED
+        elif table is self._sim_intervals:
+            table[msg_id] = interval_us * 1e-6
+            self._next_sim_ms.pop(msg_id, None)
+        else:
+            table[msg_id] = max(interval_us * 1e-6, MIN_WALL_INTERVAL_S)
+        return RESULT_ACCEPTED
+
+    def interval_us(self, msg_id: int) -> int:
+        """MESSAGE_INTERVAL's value: the interval [us], -1 when off, 0 when not streamed."""
+        if msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT:
+            return round(HEARTBEAT_S * 1e6)
+        table, _ = self._table_of(msg_id)
+        if table is None:
+            return 0
+        interval = table[msg_id]
+        if interval < 0.0:
+            return -1
+        if interval == EVERY_SAMPLE:
+            interval = self.vehicle.dt_s
+        return round(interval * 1e6)
+
+    def _table_of(self, msg_id: int | None) -> tuple[dict[int, float] | None, Mapping[int, float]]:
+        if msg_id in self._sim_intervals:
+            return self._sim_intervals, SIM_INTERVALS_S
+        if msg_id in self._wall_intervals:
+            return self._wall_intervals, WALL_INTERVALS_S
+        return None, {}
+
+    def request_message(self, msg_id: int | None, peer: str) -> int:
+        """MAV_CMD_REQUEST_MESSAGE: send ``msg_id`` to ``peer`` now."""
+        if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self._send(self.services.autopilot_version(), peer, "AUTOPILOT_VERSION")
+        elif msg_id == mav.MAVLINK_MSG_ID_PROTOCOL_VERSION:
+            self._send(self.services.protocol_version(), peer, "PROTOCOL_VERSION")
+        elif msg_id == mav.MAVLINK_MSG_ID_HEARTBEAT:
+            self._send(self._heartbeat(), peer, "HEARTBEAT")
+        elif msg_id in self._wall_intervals:
+            self._send(self._wall_message(msg_id), peer, mav.mavlink_map[msg_id].msgname)
+        elif msg_id is not None and msg_id in self._SIM_ENCODERS and self._last is not None:
+            for frame in self._SIM_ENCODERS[msg_id](self, self._last):
+                self._send(frame, peer, mav.mavlink_map[msg_id].msgname)
+        else:
+            return RESULT_UNSUPPORTED
+        return RESULT_ACCEPTED
+
+    # --- sending ------------------------------------------------------------------------------
 
     def _destinations(self) -> list[str]:
         peers = [p for p in self._peers if p != self.remote]
@@ -347,22 +694,32 @@ class GroundStation(Closing):
             except TransportError:
                 self.counters.errors["recv"] += 1
                 return
-            try:
-                decoded, trusted = self._decode(datagram.payload)
-            except DecodeError as err:
-                self.counters.rejected[err.reason] += 1
-                if err.reason in ("mavlink1", "wrong_target"):  # a MAVLink speaker all the same
-                    self._heard(datagram.peer, now)
-                continue
-            self._heard(datagram.peer, now)
-            name = _message_name(decoded)
-            self.counters.received[name] += 1
-            if not trusted:
-                self.counters.unsigned[name] += 1
-            try:
-                self._answer(decoded, name, datagram.peer, trusted)
-            except EncodeError:
-                self.counters.errors["encode"] += 1
+            self._handle(datagram.payload, datagram.peer, now)
+
+    def _handle(self, payload: bytes, peer: str, now: float) -> None:
+        try:
+            decoded, trusted = self._decode(payload)
+        except DecodeError as err:
+            self.counters.rejected[err.reason] += 1
+            if err.reason in ("mavlink1", "wrong_target"):  # a MAVLink speaker all the same
+                self._heard(peer, now)
+            return
+        self._heard(peer, now)
+        name = decoded_name(decoded)
+        self.counters.received[name] += 1
+        if not trusted:
+            self.counters.unsigned[name] += 1
+        if name == "HEARTBEAT":
+            return  # the peer is learned; nothing to answer
+        try:
+            label = self.services.answer(decoded, name, peer, trusted)
+        except EncodeError:
+            self.counters.errors["encode"] += 1
+            return
+        if label is None:
+            self.counters.ignored[name] += 1
+        else:
+            self.counters.answered[label] += 1
 
     def _decode(self, frame: bytes) -> tuple[Decoded, bool]:
         """The frame, and whether its sender may change anything: it was correctly signed, or
@@ -373,260 +730,3 @@ class GroundStation(Closing):
             if self._unkeyed is None or err.reason != "unsigned":
                 raise
         return self._unkeyed.decode(frame), False
-
-    def _answer(self, decoded: Decoded, name: str, peer: str, trusted: bool) -> None:
-        msg = decoded.message
-        if name == "HEARTBEAT":
-            return  # the peer is learned; nothing to answer
-        if isinstance(msg, CommandRequest):  # a guidance command: not from a ground tool
-            denied = msg.command in (Command.MISSION_START, Command.ABORT)
-            result = _RESULT_DENIED if denied else _RESULT_UNSUPPORTED
-            self._ack(decoded, int(msg.command), result, peer)
-            self.counters.answered[f"{name}:{int(msg.command)}"] += 1
-            return
-        label = None
-        if isinstance(msg, Other) and not trusted and self._is_write(name, msg.fields):
-            label = self._deny(decoded, name, msg.fields, peer)
-        elif isinstance(msg, Other) and (handler := self._HANDLERS.get(name)) is not None:
-            label = handler(self, decoded, msg.fields, peer)
-        if label is None:
-            self.counters.ignored[name] += 1
-        else:
-            self.counters.answered[label] += 1
-
-    @staticmethod
-    def _is_write(name: str, f: Fields) -> bool:
-        """Whether the request changes what the station does (so needs a signature)."""
-        if name in ("COMMAND_LONG", "COMMAND_INT"):
-            return _int_param(f.get("command")) == _CMD_SET_MESSAGE_INTERVAL
-        return name in _MISSION_WRITES
-
-    def _deny(self, decoded: Decoded, name: str, f: Fields, peer: str) -> str:
-        """Refuse an unsigned write request: MISSION_ACK DENIED, or COMMAND_ACK DENIED."""
-        if name in _MISSION_WRITES:
-            self._mission_ack(decoded, f, peer, _MISSION_DENIED)
-            return name
-        command = int(f["command"])
-        self._ack(decoded, command, _RESULT_DENIED, peer)
-        return f"{name}:{command}"
-
-    def _ack(self, decoded: Decoded, command: int, result: int, peer: str) -> None:
-        frame = self.codec.encode_raw(
-            "COMMAND_ACK",
-            command=command,
-            result=result,
-            progress=0,
-            result_param2=0,
-            target_system=decoded.system_id,
-            target_component=decoded.component_id,
-        )
-        self._send(frame, peer, "COMMAND_ACK")
-
-    # Each handler answers one request and returns what to count it as in ``answered``, or
-    # None when there was nothing to answer (counted as ``ignored``).
-
-    def _param_frame(self, index: int) -> bytes:
-        name, value = self._params[index]
-        return self.codec.encode_param_value(name, value, index, len(self._params))
-
-    def _on_param_request_list(self, decoded: Decoded, f: Fields, peer: str) -> str | None:
-        for index in range(len(self._params)):
-            self._send(self._param_frame(index), peer, "PARAM_VALUE")
-        return "PARAM_REQUEST_LIST"
-
-    def _on_param_request_read(self, decoded: Decoded, f: Fields, peer: str) -> str | None:
-        index = int(f.get("param_index", -1))
-        if index < 0:  # by name
-            found = self._param_index.get(str(f.get("param_id", "")))
-        else:
-            found = index if index < len(self._params) else None
-        if found is None:
-            return None
-        self._send(self._param_frame(found), peer, "PARAM_VALUE")
-        return "PARAM_REQUEST_READ"
-
-    def _on_param_set(self, decoded: Decoded, f: Fields, peer: str) -> str | None:
-        found = self._param_index.get(str(f.get("param_id", "")))
-        if found is None:
-            return None
-        error = self.codec.encode_raw(
-            "PARAM_ERROR",
-            target_system=decoded.system_id,
-            target_component=decoded.component_id,
-            param_id=self._params[found][0].encode("ascii"),
-            param_index=found,
-            error=_PARAM_ERROR_READ_ONLY,
-        )
-        self._send(error, peer, "PARAM_ERROR")
-        self._send(self._param_frame(found), peer, "PARAM_VALUE")  # unchanged: read-only
-        return "PARAM_SET"
-
-    def _on_command(self, decoded: Decoded, f: Fields, peer: str) -> str | None:
-        command = int(f["command"])
-        result = _RESULT_UNSUPPORTED
-        label = f"{_message_name(decoded)}:{command}"
-        if command == _CMD_REQUEST_MESSAGE:
-            msg_id = _int_param(f.get("param1"))
-            result = self._request_message(msg_id, peer)
-            label = f"{label}:{msg_id}"
-        elif command == _CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            result = _RESULT_ACCEPTED
-            self._send(self._autopilot_version(), peer, "AUTOPILOT_VERSION")
-        elif command == _CMD_GET_HOME_POSITION:
-            result = self._request_message(_MSG_HOME_POSITION, peer)
-        elif command == _CMD_SET_MESSAGE_INTERVAL:
-            result = self._set_interval(_int_param(f.get("param1")), f.get("param2"))
-        self._ack(decoded, command, result, peer)
-        return label
-
-    def _request_message(self, msg_id: int | None, peer: str) -> int:
-        if msg_id == _MSG_AUTOPILOT_VERSION:
-            self._send(self._autopilot_version(), peer, "AUTOPILOT_VERSION")
-        elif msg_id == _MSG_HOME_POSITION:
-            self._send(self._home_position(), peer, "HOME_POSITION")
-        elif msg_id == _MSG_HEARTBEAT:
-            for frame in self.codec.encode(Heartbeat(is_guidance=False, active=True)):
-                self._send(frame, peer, "HEARTBEAT")
-        elif msg_id == _MSG_SYS_STATUS:
-            self._send(self.codec.encode_sys_status(), peer, "SYS_STATUS")
-        elif msg_id == _MSG_LOCAL_POSITION_NED:
-            self._last_sent.pop(_MSG_LOCAL_POSITION_NED, None)  # goes with the next sample
-        else:
-            return _RESULT_UNSUPPORTED
-        return _RESULT_ACCEPTED
-
-    def _set_interval(self, msg_id: int | None, interval_us: Any) -> int:
-        """MAV_CMD_SET_MESSAGE_INTERVAL for a streamed message: -1 off, 0 default, else us."""
-        if msg_id not in self._intervals_s:
-            return _RESULT_UNSUPPORTED
-        interval = _int_param(interval_us)
-        if interval is None:
-            return _RESULT_DENIED
-        if interval == 0:
-            self._intervals_s[msg_id] = _DEFAULT_INTERVALS_S[msg_id]
-        elif interval < 0:
-            self._intervals_s[msg_id] = -1.0
-        else:
-            self._intervals_s[msg_id] = max(interval * 1e-6, _MIN_INTERVAL_S)
-        return _RESULT_ACCEPTED
-
-    def _autopilot_version(self) -> bytes:
-        return self.codec.encode_raw(
-            "AUTOPILOT_VERSION",
-            capabilities=_CAPABILITY_MAVLINK2,
-            flight_sw_version=0,
-            middleware_sw_version=0,
-            os_sw_version=0,
-            board_version=0,
-            flight_custom_version=[0] * 8,
-            middleware_custom_version=[0] * 8,
-            os_custom_version=[0] * 8,
-            vendor_id=0,
-            product_id=0,
-            uid=self.codec.system_id,
-        )
-
-    def _home_position(self) -> bytes:
-        """The landing site: the local frame's origin. No geodetic frame here, so latitude,
-        longitude and altitude are 0 (MAVSDK asks for home until it gets one)."""
-        return self.codec.encode_raw(
-            "HOME_POSITION",
-            latitude=0,
-            longitude=0,
-            altitude=0,
-            x=0.0,
-            y=0.0,
-            z=0.0,
-            q=[1.0, 0.0, 0.0, 0.0],
-            approach_x=0.0,
-            approach_y=0.0,
-            approach_z=0.0,
-        )
-
-    def _on_mission_request_list(self, decoded: Decoded, f: Fields, peer: str) -> str | None:
-        frame = self.codec.encode_raw(
-            "MISSION_COUNT",
-            target_system=decoded.system_id,
-            target_component=decoded.component_id,
-            count=0,
-            mission_type=int(f.get("mission_type", 0)),
-        )
-        self._send(frame, peer, "MISSION_COUNT")
-        return "MISSION_REQUEST_LIST"
-
-    def _mission_ack(self, decoded: Decoded, f: Fields, peer: str, kind: int) -> None:
-        frame = self.codec.encode_raw(
-            "MISSION_ACK",
-            target_system=decoded.system_id,
-            target_component=decoded.component_id,
-            type=kind,
-            mission_type=int(f.get("mission_type", 0)),
-        )
-        self._send(frame, peer, "MISSION_ACK")
-
-    def _on_mission_count(self, decoded: Decoded, f: Fields, peer: str) -> str | None:
-        empty = int(f.get("count", 0)) == 0  # an upload: only an empty mission is accepted
-        self._mission_ack(decoded, f, peer, _MISSION_ACCEPTED if empty else _MISSION_DENIED)
-        return "MISSION_COUNT"
-
-    def _on_mission_clear_all(self, decoded: Decoded, f: Fields, peer: str) -> str | None:
-        self._mission_ack(decoded, f, peer, _MISSION_ACCEPTED)  # nothing to clear
-        return "MISSION_CLEAR_ALL"
-
-    def _on_ping(self, decoded: Decoded, f: Fields, peer: str) -> str | None:
-        if f.get("target_system", 0) != 0 or f.get("target_component", 0) != 0:
-            return None  # an answer to someone's ping, not a request
-        frame = self.codec.encode_raw(
-            "PING",
-            time_usec=int(f["time_usec"]),
-            seq=int(f["seq"]),
-            target_system=decoded.system_id,
-            target_component=decoded.component_id,
-        )
-        self._send(frame, peer, "PING")
-        return "PING"
-
-    def _on_timesync(self, decoded: Decoded, f: Fields, peer: str) -> str | None:
-        if int(f.get("tc1", 0)) != 0:
-            return None  # an answer, not a request
-        frame = self.codec.encode_raw("TIMESYNC", tc1=time.monotonic_ns(), ts1=int(f["ts1"]))
-        self._send(frame, peer, "TIMESYNC")
-        return "TIMESYNC"
-
-    def _on_ftp(self, decoded: Decoded, f: Fields, peer: str) -> str | None:
-        """No file server: NAK every request (ACK session resets), so MAVProxy falls back from
-        its MAVFTP parameter download to PARAM_REQUEST_LIST."""
-        request = bytes(f.get("payload", b""))
-        if len(request) < _FTP_HEADER.size:
-            return None
-        seq, session, opcode, *_ = _FTP_HEADER.unpack_from(request)
-        if opcode in (_FTP_TERMINATE_SESSION, _FTP_RESET_SESSIONS):
-            reply_op, size, data = _FTP_ACK, 0, b""
-        else:
-            reply_op, size = _FTP_NAK, 1
-            error = _FTP_ERR_FILE_NOT_FOUND if opcode in _FTP_READ_OPS else _FTP_ERR_UNKNOWN_COMMAND
-            data = bytes((error,))
-        header = _FTP_HEADER.pack((seq + 1) % 65536, session, reply_op, size, opcode, 0, 0, 0)
-        frame = self.codec.encode_raw(
-            "FILE_TRANSFER_PROTOCOL",
-            target_network=0,
-            target_system=decoded.system_id,
-            target_component=decoded.component_id,
-            payload=list((header + data).ljust(_FTP_PAYLOAD_LEN, b"\x00")),
-        )
-        self._send(frame, peer, "FILE_TRANSFER_PROTOCOL")
-        return f"FILE_TRANSFER_PROTOCOL:{opcode}"
-
-    _HANDLERS: Mapping[str, Callable[[GroundStation, Decoded, Fields, str], str | None]] = {
-        "PARAM_REQUEST_LIST": _on_param_request_list,
-        "PARAM_REQUEST_READ": _on_param_request_read,
-        "PARAM_SET": _on_param_set,
-        "COMMAND_LONG": _on_command,
-        "COMMAND_INT": _on_command,
-        "MISSION_REQUEST_LIST": _on_mission_request_list,
-        "MISSION_COUNT": _on_mission_count,
-        "MISSION_CLEAR_ALL": _on_mission_clear_all,
-        "PING": _on_ping,
-        "TIMESYNC": _on_timesync,
-        "FILE_TRANSFER_PROTOCOL": _on_ftp,
-    }

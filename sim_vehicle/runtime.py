@@ -42,19 +42,25 @@ from protocol.messages import (
 from service.announcement import problem_of
 from service.guidance.problem import Observation
 from sim_vehicle.announcement import announcement_of
+from sim_vehicle.dynamics import clip_to_box
 from sim_vehicle.failsafe import FailsafeConfig, Mode, select_mode
+from sim_vehicle.ground import GroundSample
+from sim_vehicle.ground_view import FAILSAFE_MODES, FlightMode
 from sim_vehicle.lander import Lander
 from sim_vehicle.onboard_guard import OnboardGuard
 from sim_vehicle.outcome import Outcome
 from sim_vehicle.scenario import InitialState, Scenario
-from sim_vehicle.telemetry import NavSample
+from sim_vehicle.telemetry import NavSample, received_command
 
 log = logging.getLogger(__name__)
 
 STOP_POLL_S = 0.1
 """The single-vehicle loop looks at its stop event at least this often [s]."""
 
+MAV_SEVERITY_CRITICAL = 2
+MAV_SEVERITY_ERROR = 3
 MAV_SEVERITY_WARNING = 4
+MAV_SEVERITY_NOTICE = 5
 MAV_SEVERITY_INFO = 6
 
 
@@ -143,11 +149,14 @@ class Phase(Enum):
 
 
 class GroundHook(Protocol):
-    """A ground-tool endpoint (see :mod:`sim_vehicle.ground`), fed once per control sample."""
+    """A ground-tool endpoint (:class:`sim_vehicle.ground.GroundStation`): told each state,
+    each flown mode, and each event."""
 
-    def on_sample(self, state: VehicleState, mode: str) -> None: ...
+    def on_sample(self, sample: GroundSample) -> None: ...
 
-    def poll(self) -> None: ...
+    def set_mode(self, mode: FlightMode, *, on_ground: bool | None = None) -> None: ...
+
+    def status_text(self, severity: int, text: str) -> None: ...
 
 
 @dataclass
@@ -203,6 +212,8 @@ class VehicleRuntime:
         self._sample: NavSample | None = None
         self._sample_start = 0.0
         self._rows = np.zeros((scenario.mission.substeps, 2))
+        self._flown: tuple[tuple[float, float], tuple[float, float]] | None = None
+        """The thrust commanded and applied over the last flown sample (ground telemetry)."""
 
     # -- messages --------------------------------------------------------------------------
     def _event(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
@@ -210,6 +221,8 @@ class VehicleRuntime:
         log.info("%s t=%.1f s: %s", self.config.name, t, text)
         self.events.append({"t_s": t, "event": text})
         self.link.send(StatusText(severity, text), self.guidance_peer)
+        if self._ground is not None:
+            self._ground.status_text(severity, text)
 
     def _announce(self) -> None:
         self.link.send(Heartbeat(is_guidance=False, active=self._started), self.guidance_peer)
@@ -316,8 +329,12 @@ class VehicleRuntime:
         )
         self.link.send(state, self.guidance_peer)
         if self._ground is not None:
-            self._ground.on_sample(state, self._mode.value)
+            self._ground.on_sample(self._ground_sample(state, final=False))
         return sample
+
+    def _ground_sample(self, state: VehicleState, final: bool) -> GroundSample:
+        commanded, applied = (None, None) if self._flown is None else self._flown
+        return GroundSample(state, commanded, applied, final)
 
     @property
     def latest_setpoint(self) -> Setpoint | None:
@@ -373,8 +390,6 @@ class VehicleRuntime:
                 )
                 return
             self._announce()
-            if self._ground is not None:
-                self._ground.poll()
             self._timer = min(now + 1.0, self._start_deadline + 1e-6)
         elif self._sample is None:  # the start phase has passed
             self._wall0 = now
@@ -398,11 +413,21 @@ class VehicleRuntime:
         self.error = FlightError(reason, message)
         log.error("%s failed: %s", self.config.name, self.error)
         self._phase = Phase.DONE
+        if self._ground is not None:
+            self._ground.set_mode(FlightMode.ENDED, on_ground=self.lander.done)
 
     def _finish(self) -> None:
         if self._aborted:
             self._event("mission aborted by command", MAV_SEVERITY_WARNING)
+        landed = False
+        if self.lander.done:  # the descent reached its end: say how it ended
+            outcome = self.lander.outcome()
+            landed = outcome.landed
+            self._event(*_outcome_text(outcome))
         self._phase = Phase.DONE
+        if self._ground is not None:
+            mode = FlightMode.LANDED if landed else FlightMode.ENDED
+            self._ground.set_mode(mode, on_ground=self.lander.done)
 
     def _begin_descent(self) -> None:
         self._phase = Phase.DESCENDING
@@ -451,12 +476,32 @@ class VehicleRuntime:
                 _observation(self._sample), force if force.ndim == 1 else force.mean(0)
             )
         self.lander.step(force)
+        if self._ground is not None:
+            self._tell_ground_flown(force)
         if self._after_sample is not None:
             self._after_sample()
         if self.lander.done or self._aborted:
+            if self._ground is not None:
+                final = self.lander.report()
+                state = VehicleState(
+                    final.time_s, final.r_m, final.v_m_s, final.mass_kg, final.propellant_kg
+                )
+                self._ground.on_sample(self._ground_sample(state, final=True))
             self._finish()
         else:
             self._publish_sample()
+
+    def _tell_ground_flown(self, force: np.ndarray) -> None:
+        """The mode the sample was flown in (as counted) and its thrust, for the ground link."""
+        assert self._ground is not None
+        self._ground.set_mode(FAILSAFE_MODES[self._mode.value])
+        rows = np.atleast_2d(received_command(force))  # as the lander flies it
+        commanded = rows.mean(axis=0)
+        applied = clip_to_box(rows, self.scenario.vehicle).mean(axis=0)
+        self._flown = (
+            (float(commanded[0]), float(commanded[1])),
+            (float(applied[0]), float(applied[1])),
+        )
 
     def _answers(self, sample: NavSample) -> bool:
         """True once the setpoint answering ``sample`` has arrived."""
@@ -501,6 +546,17 @@ class VehicleRuntime:
             decode_rejections=dict(self.link.rejections),
             outcome=self.lander.outcome() if self.lander.step_index > 0 else None,
         )
+
+
+def _outcome_text(outcome: Outcome) -> tuple[str, int]:
+    """The outcome as one STATUSTEXT and its severity: NOTICE for a landing, CRITICAL for a
+    crash, ERROR for any other descent that did not land."""
+    figures = f"miss {outcome.miss_m:.2f} m, speed {outcome.touchdown_speed_m_s:.2f} m/s"
+    if outcome.landed:
+        return f"landed: {figures}", MAV_SEVERITY_NOTICE
+    if outcome.crashed:
+        return f"crashed: {figures}", MAV_SEVERITY_CRITICAL
+    return f"not landed: {figures}", MAV_SEVERITY_ERROR
 
 
 def _observation(sample: NavSample) -> Observation:

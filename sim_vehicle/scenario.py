@@ -14,12 +14,13 @@ import itertools
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from pdg_errors import ConfigError
+from sim_vehicle.site import LandingSite
 
 G0_M_S2 = 9.807
 """Standard gravity used to turn specific impulse into exhaust velocity, c = g0 Isp (Sec. 2.1)."""
@@ -110,6 +111,8 @@ class Scenario:
     mission: Mission
     disturbance: Disturbance
     cases: tuple[Case, ...]
+    site: LandingSite = field(default_factory=LandingSite)
+    """Where ground stations place the landing site (``[site]``, :mod:`sim_vehicle.site`)."""
 
     def case(self, case_id: int) -> Case:
         for c in self.cases:
@@ -191,6 +194,16 @@ def _validate(vehicle: Vehicle, mission: Mission, disturbance: Disturbance) -> N
         raise ConfigError("disturbance.frequency_rad_s", "must be >= 0")
 
 
+def _validate_site(site: LandingSite) -> None:
+    if not -90.0 <= site.latitude_deg <= 90.0:
+        raise ConfigError("site.latitude_deg", f"must lie in [-90, 90], got {site.latitude_deg!r}")
+    if not -180.0 <= site.longitude_deg <= 180.0:
+        raise ConfigError(
+            "site.longitude_deg", f"must lie in [-180, 180], got {site.longitude_deg!r}"
+        )
+    _positive("site.planet_radius_m", site.planet_radius_m)
+
+
 def _axis_values(spec: Any, path: str) -> list[float]:
     """A grid axis: a number, a list of numbers, or an inclusive {start, stop, step} range."""
     if isinstance(spec, Mapping):
@@ -252,7 +265,7 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
     """Validate a parsed TOML document and build a :class:`Scenario`."""
     try:
         for key in data:
-            if key not in ("vehicle", "mission", "disturbance", "cases"):
+            if key not in ("vehicle", "mission", "disturbance", "site", "cases"):
                 raise ConfigError(key, "unknown section")
         for key in ("vehicle", "mission", "cases"):
             if key not in data:
@@ -261,6 +274,8 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
         mission = _build(Mission, data["mission"], "mission")
         disturbance = _build(Disturbance, data.get("disturbance", {}), "disturbance")
         _validate(vehicle, mission, disturbance)
+        site = _build(LandingSite, data.get("site", {}), "site")
+        _validate_site(site)
         raw_cases = data["cases"]
         if not isinstance(raw_cases, list) or not raw_cases:
             raise ConfigError("cases", "must be a non-empty array of tables [[cases]]")
@@ -286,7 +301,7 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
         if source and err.source is None:
             raise ConfigError(err.field, err.message, source) from None
         raise
-    return Scenario(vehicle, mission, disturbance, tuple(cases))
+    return Scenario(vehicle, mission, disturbance, tuple(cases), site)
 
 
 def load_scenario(path: str | Path | None = None) -> Scenario:

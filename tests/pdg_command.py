@@ -39,3 +39,15 @@ def pdg_in_group(*args: str, timeout: float) -> subprocess.CompletedProcess[str]
         process.communicate()
         raise
     return subprocess.CompletedProcess(process.args, process.returncode, out, err)
+
+
+def stop_group(process: subprocess.Popen[str]) -> None:
+    """End a process started with ``start_new_session=True``, and its group: SIGTERM, then
+    SIGKILL after 10 s."""
+    if process.poll() is None:
+        os.killpg(process.pid, signal.SIGTERM)
+    try:
+        process.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait(timeout=10)

@@ -10,6 +10,16 @@
   <version>3</version>
   <dialect>0</dialect>
   <messages>
+    <!-- PROTOCOL_VERSION is in the upstream minimal.xml, but not in the copy that the pinned -->
+    <!-- pymavlink ships; the same fields in the same order give the same CRC_EXTRA.          -->
+    <message id="300" name="PROTOCOL_VERSION">
+      <description>The MAVLink versions a system speaks: the answer to MAV_CMD_REQUEST_PROTOCOL_VERSION (MAVLink protocol-version microservice).</description>
+      <field type="uint16_t" name="version">The MAVLink version in use, times 100 (200 for MAVLink 2).</field>
+      <field type="uint16_t" name="min_version">The oldest MAVLink version spoken, times 100.</field>
+      <field type="uint16_t" name="max_version">The newest MAVLink version spoken, times 100.</field>
+      <field type="uint8_t[8]" name="spec_version_hash">First 8 bytes of the git hash of the message definitions; zeros when unknown.</field>
+      <field type="uint8_t[8]" name="library_version_hash">First 8 bytes of the git hash of the MAVLink library; zeros when unknown.</field>
+    </message>
     <message id="52500" name="PDG_MASS">
       <description>Vehicle mass and remaining propellant. Sent with, and stamped like, the LOCAL_POSITION_NED it accompanies; the pair is one state sample.</description>
       <field type="uint32_t" name="time_boot_ms" units="ms">Sim time of the state sample, equal to the time_boot_ms of the accompanying LOCAL_POSITION_NED.</field>

@@ -1,9 +1,8 @@
-"""The ground-tool endpoint on loopback: real clients (MAVSDK, MAVProxy) read the vehicle's
-position and parameters, and a client made of our own codec checks each answer.
+"""The ground-tool endpoint on loopback, fed synthetic samples: MAVProxy connecting in MAVLink 1
+from its own port, a client made of our own codec checking each answer of each microservice,
+and the streams' two clocks. ``test_ground_descent.py`` watches real descents.
 
-The real clients run as subprocesses, each with a timeout, killed in ``finally``; the station
-is fed synthetic samples from a thread, the way the vehicle runtime feeds it. The station signs
-(as ``pdg vehicle`` does by default); the real clients hold no key.
+The station signs (as ``pdg vehicle`` does by default); MAVProxy holds no key.
 """
 
 from __future__ import annotations
@@ -11,12 +10,10 @@ from __future__ import annotations
 import contextlib
 import importlib.metadata
 import importlib.util
-import json
 import math
 import os
 import queue
 import re
-import signal
 import socket
 import subprocess
 import sys
@@ -35,11 +32,13 @@ from pdg.cli import build_parser
 from protocol.codec import Codec, CommandAck, Decoded, Other, PositionPart
 from protocol.dialect.generated import pdg as mav
 from protocol.links import LinkOptions
-from protocol.messages import VehicleState
+from protocol.messages import Heartbeat, VehicleState
 from protocol.signing import Signing
 from sim_vehicle.app import VehicleRunConfig, fly_all, ground_station
-from sim_vehicle.ground import GROUND_LINK_ID, GroundStation
+from sim_vehicle.ground import GROUND_LINK_ID, WALL_INTERVALS_S, GroundSample, GroundStation
+from sim_vehicle.ground_view import FlightMode
 from sim_vehicle.scenario import load_scenario
+from tests.pdg_command import stop_group
 
 SYSTEM_ID = 7
 PARAMS = {"PDG_SYSID": 7.0, "PDG_HOLD_S": 0.5, "PDG_FZ_MAX_N": 500000.0}
@@ -58,13 +57,15 @@ def free_udp_port() -> int:
 
 @contextmanager
 def fed(station: GroundStation, period_s: float = 0.1) -> Iterator[None]:
-    """Feed ``station`` a sample every ``period_s`` from a thread, as the runtime does."""
+    """Serve ``station`` on its thread and feed it a sample every ``period_s`` from another,
+    as the vehicle runtime does."""
+    station.start()
     stop = threading.Event()
 
     def feed() -> None:
         k = 0
         while not stop.is_set():
-            station.on_sample(replace(STATE, time_s=0.1 * k), "guided")
+            station.on_sample(GroundSample(replace(STATE, time_s=0.1 * k)))
             k += 1
             stop.wait(period_s)
 
@@ -85,85 +86,6 @@ def _installed(module: str, distribution: str, major: int) -> str | None:
     if int(version.split(".")[0]) < major:
         return f"{distribution} {version} is older than {major}"
     return None
-
-
-# --- MAVSDK (the native binding, mavsdk >= 4: no mavsdk_server process) ------------------------
-
-MAVSDK_CLIENT = """
-import json, math, sys, time
-from mavsdk import ComponentType, Configuration, Mavsdk
-from mavsdk.plugins.param import Param
-from mavsdk.plugins.telemetry import Telemetry
-
-port = int(sys.argv[1])
-sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-out = {}
-try:
-    out["connection"] = str(sdk.add_any_connection(f"udpin://127.0.0.1:{port}"))
-    system = sdk.first_autopilot(10.0)
-    out["system_id"] = None if system is None else system.get_system_id()
-    if system is not None:
-        telemetry = Telemetry(system)
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline:
-            pv = telemetry.position_velocity_ned()
-            if math.isfinite(pv.position.north_m):
-                break
-            time.sleep(0.05)
-        out["position"] = [pv.position.north_m, pv.position.east_m, pv.position.down_m]
-        out["velocity"] = [pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s]
-        param = Param(system)
-        out["hold_s"] = param.get_param_float("PDG_HOLD_S")
-        out["all"] = {p.name: p.value for p in param.get_all_params().float_params}
-        try:
-            param.set_param_float("PDG_HOLD_S", 2.0)
-            out["set"] = "accepted"
-        except Exception as err:
-            out["set"] = str(err)
-        param.destroy()
-        telemetry.destroy()
-finally:
-    sdk.destroy()
-print("RESULT " + json.dumps(out), flush=True)
-"""
-
-
-@pytest.mark.timeout(60)
-def test_mavsdk_reads_position_and_parameters() -> None:
-    why = _installed("mavsdk", "mavsdk", 4)
-    if why is not None:
-        pytest.skip(why)
-    port = free_udp_port()
-    with (
-        GroundStation(
-            SYSTEM_ID, ("127.0.0.1", 0), ("127.0.0.1", port), SIGNING, params=PARAMS
-        ) as station,
-        fed(station),
-    ):
-        done = subprocess.run(
-            [sys.executable, "-c", MAVSDK_CLIENT, str(port)],
-            capture_output=True,
-            text=True,
-            timeout=45,
-        )
-    lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
-    assert done.returncode == 0, done.stdout + done.stderr
-    assert lines, done.stdout + done.stderr
-    result = json.loads(lines[-1].removeprefix("RESULT "))
-    assert result["system_id"] == SYSTEM_ID
-    assert result["position"] == pytest.approx([123.0, 0.0, -456.0])
-    assert result["velocity"] == pytest.approx([1.5, 0.0, 2.5])
-    assert result["hold_s"] == pytest.approx(0.5)
-    assert result["all"] == pytest.approx(PARAMS)
-    assert "READ_ONLY" in result["set"]
-    # What MAVSDK asked for on connecting, and what it got.
-    answered = station.counters.answered
-    assert answered["COMMAND_LONG:512:148"] >= 1  # REQUEST_MESSAGE AUTOPILOT_VERSION
-    assert answered["COMMAND_LONG:512:242"] >= 1  # REQUEST_MESSAGE HOME_POSITION
-    assert station.counters.sent["AUTOPILOT_VERSION"] >= 1
-    assert station.counters.unsigned["COMMAND_LONG"] >= 2  # read unsigned: MAVSDK has no key
-    assert station.counters.rejected == {}
-    assert station.counters.errors == {}
 
 
 # --- MAVProxy ---------------------------------------------------------------------------------
@@ -198,13 +120,7 @@ def mavproxy(master: str, home: Path, *extra: str) -> Iterator[queue.Queue[str]]
     try:
         yield lines
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=10)
+        stop_group(proc)
         reader.join(timeout=5)
         assert proc.stdout is not None
         proc.stdout.close()
@@ -231,22 +147,15 @@ def _read_position_and_hold(lines: queue.Queue[str], timeout_s: float) -> tuple[
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("direction", ["gcs_listens", "gcs_connects_in_mavlink1"])
-def test_mavproxy_reads_position_and_parameters(direction: str, tmp_path: Path) -> None:
-    """MAVProxy listens where the vehicle streams (``udpin``), or sends first from its own
-    port (``udpout``), starting in MAVLink 1: the station hears it and answers in MAVLink 2."""
+def test_mavproxy_connecting_in_mavlink1_reads_position_and_parameters(tmp_path: Path) -> None:
+    """MAVProxy sends first from its own port (``udpout``), starting in MAVLink 1: the station
+    hears it and answers in MAVLink 2."""
     why = _installed("MAVProxy", "MAVProxy", 1)
     if why is not None:
         pytest.skip(why)
-    port = free_udp_port()
-    remote = ("127.0.0.1", port) if direction == "gcs_listens" else None
-    with GroundStation(SYSTEM_ID, ("127.0.0.1", 0), remote, SIGNING, params=PARAMS) as station:
-        if direction == "gcs_listens":
-            master, extra = f"udpin:127.0.0.1:{port}", ()
-        else:
-            master = f"udpout:127.0.0.1:{station.local_address[1]}"
-            extra = ("--mavversion=1.0",)
-        with fed(station), mavproxy(master, tmp_path, *extra) as lines:
+    with GroundStation(SYSTEM_ID, ("127.0.0.1", 0), None, SIGNING, params=PARAMS) as station:
+        master = f"udpout:127.0.0.1:{station.local_address[1]}"
+        with fed(station), mavproxy(master, tmp_path, "--mavversion=1.0") as lines:
             position, hold = _read_position_and_hold(lines, timeout_s=40)
     assert position == pytest.approx([123.0, 0.0, -456.0])
     assert hold == pytest.approx(0.5)
@@ -255,8 +164,7 @@ def test_mavproxy_reads_position_and_parameters(direction: str, tmp_path: Path) 
     assert counters.answered["PARAM_REQUEST_LIST"] >= 1  # ... so it fell back
     assert counters.unsigned["PARAM_REQUEST_LIST"] >= 1  # MAVProxy has no key
     assert set(counters.rejected) <= {"mavlink1"}
-    if direction == "gcs_connects_in_mavlink1":
-        assert counters.rejected["mavlink1"] >= 1
+    assert counters.rejected["mavlink1"] >= 1
     assert counters.errors == {}
 
 
@@ -295,7 +203,14 @@ class Tool:
         self.send_frame(self.codec.encode_raw(name, **fields))
 
     def recv(self, n: int) -> list[Decoded]:
-        return [self.codec.decode(self.sock.recvfrom(65535)[0]) for _ in range(n)]
+        """The next ``n`` frames that are not HEARTBEATs (the ``station`` fixture streams
+        nothing else unasked)."""
+        out: list[Decoded] = []
+        while len(out) < n:
+            decoded = self.codec.decode(self.sock.recvfrom(65535)[0])
+            if not isinstance(decoded.message, Heartbeat):
+                out.append(decoded)
+        return out
 
     def command(self, command: int, *params: float) -> list[Decoded]:
         p = [*params, *([0.0] * (7 - len(params)))]
@@ -341,6 +256,8 @@ def _other(decoded: Decoded, name: str) -> dict[str, Any]:
 @pytest.fixture
 def station() -> Iterator[GroundStation]:
     with GroundStation(SYSTEM_ID, ("127.0.0.1", 0), None, SIGNING, params=PARAMS) as s:
+        for msg_id in WALL_INTERVALS_S:  # only HEARTBEAT streams unasked
+            s.set_interval(msg_id, -1)
         yield s
 
 
@@ -376,7 +293,17 @@ def test_parameters_are_listed_read_and_read_only(tool: Tool) -> None:
 
     tool.send("PARAM_REQUEST_READ", target_system=SYSTEM_ID, target_component=1,
               param_id=b"NOPE", param_index=-1)  # fmt: skip
-    assert tool.station.counters.ignored["PARAM_REQUEST_READ"] == 1
+    error = _other(tool.recv(1)[0], "PARAM_ERROR")  # not silence: MAVSDK would retry
+    assert (error["param_id"], error["error"]) == ("NOPE", mav.MAV_PARAM_ERROR_DOES_NOT_EXIST)
+    tool.send("PARAM_REQUEST_READ", target_system=SYSTEM_ID, target_component=1,
+              param_id=b"", param_index=3)  # fmt: skip
+    error = _other(tool.recv(1)[0], "PARAM_ERROR")
+    assert (error["param_index"], error["error"]) == (3, mav.MAV_PARAM_ERROR_DOES_NOT_EXIST)
+    tool.send("PARAM_SET", target_system=SYSTEM_ID, target_component=1, param_id=b"NOPE",
+              param_value=1.0, param_type=mav.MAV_PARAM_TYPE_REAL32)  # fmt: skip
+    error = _other(tool.recv(1)[0], "PARAM_ERROR")
+    assert (error["param_id"], error["error"]) == ("NOPE", mav.MAV_PARAM_ERROR_DOES_NOT_EXIST)
+    assert tool.station.counters.answered["PARAM_REQUEST_READ:unknown"] == 2
 
 
 ACCEPTED, DENIED, UNSUPPORTED = 0, 2, 3
@@ -391,13 +318,21 @@ ACCEPTED, DENIED, UNSUPPORTED = 0, 2, 3
         (410, (), ACCEPTED, "HOME_POSITION"),  # MAVProxy: GET_HOME_POSITION
         (520, (1.0,), ACCEPTED, "AUTOPILOT_VERSION"),  # REQUEST_AUTOPILOT_CAPABILITIES
         (512, (1.0,), ACCEPTED, "SYS_STATUS"),
-        (512, (30.0,), UNSUPPORTED, None),  # ATTITUDE: not modelled
+        (512, (245.0,), ACCEPTED, "EXTENDED_SYS_STATE"),
+        (512, (49.0,), ACCEPTED, "GPS_GLOBAL_ORIGIN"),
+        (512, (300.0,), ACCEPTED, "PROTOCOL_VERSION"),
+        (512, (30.0,), UNSUPPORTED, None),  # ATTITUDE: not before the first sample
+        (512, (26.0,), UNSUPPORTED, None),  # SCALED_IMU: not simulated
         (512, (float("nan"),), UNSUPPORTED, None),
+        (519, (), ACCEPTED, "PROTOCOL_VERSION"),  # QGroundControl on connect
+        (510, (32.0,), ACCEPTED, "MESSAGE_INTERVAL"),  # GET_MESSAGE_INTERVAL
         (511, (32.0, 200_000.0), ACCEPTED, None),  # SET_MESSAGE_INTERVAL LOCAL_POSITION_NED
-        (511, (30.0, 200_000.0), UNSUPPORTED, None),
+        (511, (30.0, 200_000.0), ACCEPTED, None),  # ... ATTITUDE
+        (511, (26.0, 200_000.0), UNSUPPORTED, None),
         (300, (), DENIED, None),  # MISSION_START: only over the guidance link
         (185, (1.0,), DENIED, None),  # DO_FLIGHTTERMINATION: likewise
-        (400, (1.0,), UNSUPPORTED, None),  # arm
+        (400, (1.0,), UNSUPPORTED, None),  # arm: signed, but nothing to arm here
+        (176, (1.0, 4.0), UNSUPPORTED, None),  # DO_SET_MODE: likewise
     ],
 )
 def test_commands_are_acknowledged(
@@ -450,20 +385,26 @@ def test_a_tool_without_the_key_reads_but_changes_nothing(station: GroundStation
         assert _other(value, "PARAM_VALUE")["param_value"] == 0.5
         *_, ack = tool.command(512, 148.0)  # REQUEST_MESSAGE AUTOPILOT_VERSION
         assert _ack(ack) == (512, ACCEPTED)
-        *_, ack = tool.command(511, 32.0, -1.0)  # would stop the position stream for everyone
-        assert _ack(ack) == (511, DENIED)
+        *_, ack = tool.command(519)  # REQUEST_PROTOCOL_VERSION: read-only
+        assert _ack(ack) == (519, ACCEPTED)
+        *_, ack = tool.command(511, 30.0, 500_000.0)  # SET_MESSAGE_INTERVAL: read-only too
+        assert _ack(ack) == (511, ACCEPTED)
+        *_, ack = tool.command(400, 1.0)  # arm: would change the flight
+        assert _ack(ack) == (400, DENIED)
+        *_, ack = tool.command(176, 1.0, 4.0)  # DO_SET_MODE: likewise
+        assert _ack(ack) == (176, DENIED)
         tool.send("MISSION_COUNT", target_system=SYSTEM_ID, target_component=1, count=0,
                   mission_type=0)  # fmt: skip
         assert _other(tool.recv(1)[0], "MISSION_ACK")["type"] == MISSION_DENIED
         tool.send("MISSION_CLEAR_ALL", target_system=SYSTEM_ID, target_component=1,
                   mission_type=0)  # fmt: skip
         assert _other(tool.recv(1)[0], "MISSION_ACK")["type"] == MISSION_DENIED
-        station.on_sample(STATE, "guided")
+        station.on_sample(GroundSample(STATE))
         assert station.counters.sent["LOCAL_POSITION_NED"] == 1  # still streamed
     finally:
         tool.close()
     assert station.counters.unsigned == {
-        "PARAM_REQUEST_READ": 1, "COMMAND_LONG": 2, "MISSION_COUNT": 1, "MISSION_CLEAR_ALL": 1,
+        "PARAM_REQUEST_READ": 1, "COMMAND_LONG": 5, "MISSION_COUNT": 1, "MISSION_CLEAR_ALL": 1,
     }  # fmt: skip
     assert station.counters.rejected == {}
 
@@ -505,32 +446,99 @@ def test_without_a_key_nothing_is_signed_and_everything_is_served() -> None:
 
 
 @pytest.mark.timeout(20)
-def test_streams_at_their_rates_to_remote_and_peers() -> None:
+def test_sim_clock_streams_follow_the_samples_and_wall_clock_streams_the_clock() -> None:
+    """Whatever the wall clock does, every sample's position goes out, BATTERY_STATUS once a
+    sim second, a requested 150 ms interval averages 150 ms, and the final state always goes;
+    HEARTBEAT and SYS_STATUS follow the wall clock, and a mode change goes out at once."""
     now = [100.0]
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
+        gcs.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         gcs.bind(("127.0.0.1", 0))
         gcs.settimeout(2.0)
         with GroundStation(
             SYSTEM_ID, ("127.0.0.1", 0), gcs.getsockname(), SIGNING, clock=lambda: now[0]
         ) as station:
-            for _ in range(3):  # samples faster than the wall clock: rate-limited
-                station.on_sample(STATE, "guided")
+            station.poll()
             sent = station.counters.sent
-            assert sent == {"HEARTBEAT": 1, "STATUSTEXT": 1, "SYS_STATUS": 1,
-                            "LOCAL_POSITION_NED": 1}  # fmt: skip
-            now[0] += 0.1
-            station.on_sample(STATE, "hold")
-            assert (sent["LOCAL_POSITION_NED"], sent["STATUSTEXT"], sent["HEARTBEAT"]) == (2, 2, 1)
-            now[0] += 0.9
-            station.on_sample(STATE, "hold")
-            assert (sent["LOCAL_POSITION_NED"], sent["HEARTBEAT"], sent["SYS_STATUS"]) == (3, 2, 2)
+            assert (sent["HEARTBEAT"], sent["SYS_STATUS"], sent["EXTENDED_SYS_STATE"]) == (1, 1, 1)
+            assert station.set_interval(mav.MAVLINK_MSG_ID_ATTITUDE, 150_000) == ACCEPTED
+            for k in range(30):  # 3 sim seconds, fed in a burst: no wall time passes
+                station.on_sample(GroundSample(replace(STATE, time_s=0.1 * k)))
+            assert sent["LOCAL_POSITION_NED"] == sent["GLOBAL_POSITION_INT"] == 30
+            assert sent["BATTERY_STATUS"] == 3  # t = 0, 1, 2 s
+            assert sent["ATTITUDE"] == 20  # every 150 ms on average over 3 s
+            station.on_sample(GroundSample(replace(STATE, time_s=3.05), final=True))
+            assert (sent["BATTERY_STATUS"], sent["ATTITUDE"]) == (4, 21)  # the final state
+            station.poll()
+            assert sent["HEARTBEAT"] == 1  # no wall time passed
+            station.set_mode(FlightMode.GUIDED)
+            assert (sent["HEARTBEAT"], sent["EXTENDED_SYS_STATE"]) == (2, 2)
+            station.set_mode(FlightMode.GUIDED)  # no change: nothing sent
+            assert sent["HEARTBEAT"] == 2
+            now[0] += 1.0
+            station.poll()
+            assert (sent["HEARTBEAT"], sent["SYS_STATUS"]) == (3, 2)
             client = Codec(255, 190, Signing(KEY))  # a keyed GCS: verifies every frame
-            frames = [client.decode(gcs.recvfrom(65535)[0]) for _ in range(sum(sent.values()))]
-            positions = [d.message for d in frames if isinstance(d.message, PositionPart)]
-            assert len(positions) == 3
+            raw_frames = [gcs.recvfrom(65535)[0] for _ in range(sum(sent.values()))]
+            frames = [client.decode(frame) for frame in raw_frames]
             assert all(d.signed for d in frames)
-            assert positions[0].r_m.tolist() == [123.0, 456.0]  # north 123, down -456
             assert {d.system_id for d in frames} == {SYSTEM_ID}
+            positions = [d.message for d in frames if isinstance(d.message, PositionPart)]
+            assert [p.time_ms for p in positions] == [100 * k for k in range(30)] + [3050]
+            assert positions[0].r_m.tolist() == [123.0, 456.0]  # north 123, down -456
+            raw = mav.MAVLink(None)  # HEARTBEAT decodes to the domain's Heartbeat: read it raw
+            beats = [m for d in raw_frames for m in raw.parse_buffer(d) or []
+                     if m.get_type() == "HEARTBEAT"]  # fmt: skip
+            assert [b.custom_mode for b in beats] == [
+                FlightMode.STANDBY.custom_mode,
+                *[FlightMode.GUIDED.custom_mode] * 2,
+            ]
+            assert beats[1].base_mode == 1 | 8 | 128  # custom mode, guided, armed
+
+
+def _global(frames: list[Decoded]) -> list[dict[str, Any]]:
+    return [
+        dict(d.message.fields)
+        for d in frames
+        if isinstance(d.message, Other) and d.message.name == "GLOBAL_POSITION_INT"
+    ]
+
+
+@pytest.mark.timeout(20)
+def test_global_position_attitude_thrust_and_propellant_match_the_sample() -> None:
+    from sim_vehicle.ground import GroundVehicle
+    from sim_vehicle.site import LandingSite
+
+    site = LandingSite(10.0, 20.0, -1000.0, 3_389_500.0)
+    vehicle = GroundVehicle(site, propellant_kg=600.0, fz_max_n=1000.0)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
+        gcs.bind(("127.0.0.1", 0))
+        gcs.settimeout(2.0)
+        with GroundStation(SYSTEM_ID, remote=gcs.getsockname(), vehicle=vehicle) as station:
+            station.on_sample(GroundSample(STATE, (300.0, 400.0), (300.0, 400.0)))
+            client = Codec(255, 190)
+            frames = [client.decode(gcs.recvfrom(65535)[0])
+                      for _ in range(sum(station.counters.sent.values()))]  # fmt: skip
+    (position,) = _global(frames)
+    lat = 10.0 + math.degrees(123.0 / 3_389_500.0)  # 123 m north on Mars
+    assert position["lat"] == round(lat * 1e7)
+    assert position["lon"] == 20 * 10**7
+    assert (position["alt"], position["relative_alt"]) == (-544_000, 456_000)  # mm
+    assert (position["vx"], position["vy"], position["vz"]) == (150, 0, 250)  # cm/s NED
+    by_name = {d.message.name: dict(d.message.fields) for d in frames
+               if isinstance(d.message, Other)}  # fmt: skip
+    assert by_name["ATTITUDE"]["pitch"] == pytest.approx(-math.atan2(300.0, 400.0))
+    assert by_name["BATTERY_STATUS"]["battery_remaining"] == 50  # 300 of 600 kg left
+    assert by_name["BATTERY_STATUS"]["voltages"][0] == 0xFFFF  # unknown, not 65.535 V
+    assert by_name["VFR_HUD"]["throttle"] == 40
+    named = [d.message for d in frames if isinstance(d.message, Other)]
+    thrust = [m.fields for m in named if m.name == "NAMED_VALUE_FLOAT"]
+    assert [(t["name"], t["value"]) for t in thrust] == [
+        ("FX_CMD", 300.0),
+        ("FZ_CMD", 400.0),
+        ("FX", 300.0),
+        ("FZ", 400.0),
+    ]
 
 
 @pytest.mark.timeout(20)
@@ -541,7 +549,7 @@ def test_mavlink1_and_misaddressed_senders_become_peers(station: GroundStation) 
         tool.send_frame(v1.heartbeat_encode(6, 8, 0, 0, 0, 3).pack(v1, force_mavlink1=True))
         assert station.counters.rejected["mavlink1"] == 1
         assert station.peers == ("{}:{}".format(*tool.address),)
-        station.on_sample(STATE, "guided")  # streams to the peer: it hears MAVLink 2
+        station.on_sample(GroundSample(STATE))  # streams to the peer: it hears MAVLink 2
         first = tool.sock.recvfrom(65535)[0]
         assert first[0] == 0xFD
         tool.send("PARAM_REQUEST_LIST", target_system=SYSTEM_ID + 1, target_component=0)
@@ -558,19 +566,19 @@ def test_on_sample_never_raises(station: GroundStation) -> None:
     try:
         tool.send("HEARTBEAT", type=6, autopilot=8, base_mode=0, custom_mode=0,
                   system_status=0, mavlink_version=3)  # fmt: skip
-        station.on_sample(bad, "fallback")
-        assert station.counters.errors["encode"] == 1
+        station.on_sample(GroundSample(bad))
+        assert station.counters.errors["encode"] == 2  # LOCAL_ and GLOBAL_POSITION_INT
         tool.send_frame(b"\xfd garbage")
         assert station.counters.rejected["truncated"] == 1
-        station.on_sample(STATE, "fallback")
+        station.on_sample(GroundSample(STATE))
         assert station.counters.sent["LOCAL_POSITION_NED"] == 1
     finally:
         tool.close()
     broken = GroundStation(SYSTEM_ID, remote=None, clock=lambda: 1 / 0)
     with broken:
-        broken.on_sample(STATE, "guided")
+        broken.poll()
         assert broken.counters.errors["internal"] == 1
-    broken.on_sample(STATE, "guided")  # closed: a no-op
+    broken.poll()  # closed: a no-op
 
 
 @pytest.mark.timeout(20)
@@ -607,14 +615,30 @@ def test_a_flown_vehicle_streams_its_trajectory_to_a_gcs(tmp_path: Path, mavlink
             gcs.bind(("127.0.0.1", 0))
             link = LinkOptions(transport="udp", udp_service=("127.0.0.1", service.port))
             config = VehicleRunConfig(
-                case_id=2, ics=(0,), out_dir=tmp_path, link=link, gcs_udp=gcs.getsockname()
+                case_id=2,
+                ics=(0,),
+                out_dir=tmp_path,
+                link=link,
+                gcs_udp=gcs.getsockname(),
+                gcs_linger_s=0.0,
             )
-            (summary,) = fly_all(config, threading.Event())
-            gcs.setblocking(False)
-            frames = []
-            with contextlib.suppress(BlockingIOError):
-                while True:
-                    frames.append(gcs.recv(65535))
+            frames: list[bytes] = []
+            done = threading.Event()
+            gcs.settimeout(0.1)
+
+            def read() -> None:  # lockstep streams faster than a socket buffer holds
+                while not done.is_set():
+                    with contextlib.suppress(TimeoutError):
+                        frames.append(gcs.recv(65535))
+
+            reader = threading.Thread(target=read, daemon=True)
+            reader.start()
+            try:
+                (summary,) = fly_all(config, threading.Event())
+                time.sleep(0.5)  # loopback delivers at once; let the reader catch up
+            finally:
+                done.set()
+                reader.join(timeout=5)
     finally:
         service.stop()
     assert summary.error is None, summary.error

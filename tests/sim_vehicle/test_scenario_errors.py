@@ -16,6 +16,7 @@ from sim_vehicle.scenario import (
     MIN_POSITIVE,
     load_scenario,
 )
+from sim_vehicle.site import LandingSite, geodetic_of
 from tests.scenario_text import PAPER_VEHICLE_AND_MISSION
 
 pytestmark = pytest.mark.timeout(30)
@@ -335,3 +336,49 @@ def test_the_bounds_themselves_are_accepted(tmp_path: Path) -> None:
     assert scenario.mission.steps == MAX_STEPS
     assert scenario.mission.substeps == MAX_SUBSTEPS
     assert scenario.vehicle.isp_s == MIN_POSITIVE
+
+
+# ---------------------------------------------------------------------------------------------
+# The landing site
+# ---------------------------------------------------------------------------------------------
+
+ONE_IC = (
+    "\n[[cases]]\ninitial_states = [{ rx_m = 0.0, rz_m = 1500.0, vx_m_s = 0.0, vz_m_s = -75.0 }]\n"
+)
+
+
+def test_the_paper_scenario_lands_at_jezero_on_mars() -> None:
+    site = load_scenario().site
+    assert (site.latitude_deg, site.longitude_deg, site.altitude_m) == (18.4447, 77.4508, -2569.0)
+    assert site.planet_radius_m == 3_389_500.0
+
+
+def test_a_scenario_without_a_site_gets_the_default(tmp_path: Path) -> None:
+    path = tmp_path / "s.toml"
+    path.write_text(PAPER_VEHICLE_AND_MISSION + ONE_IC)
+    assert load_scenario(path).site == LandingSite()
+
+
+@pytest.mark.parametrize(
+    ("site", "field"),
+    [
+        ("latitude_deg = 91.0", "site.latitude_deg"),
+        ("longitude_deg = -180.5", "site.longitude_deg"),
+        ("planet_radius_m = 0.0", "site.planet_radius_m"),
+        ("altitude_m = 'high'", "site.altitude_m"),
+        ("heading_deg = 3.0", "site.heading_deg"),
+    ],
+)
+def test_a_bad_site_names_its_field(tmp_path: Path, site: str, field: str) -> None:
+    path = tmp_path / "s.toml"
+    path.write_text(PAPER_VEHICLE_AND_MISSION + f"\n[site]\n{site}\n" + ONE_IC)
+    with pytest.raises(ConfigError) as err:
+        load_scenario(path)
+    assert err.value.field == field
+
+
+def test_the_map_wraps_downrange_onto_the_meridian() -> None:
+    site = LandingSite(10.0, 20.0, -100.0, 1000.0)
+    eighth = geodetic_of(site, math.pi / 4 * 1000.0, 50.0)  # an eighth of a great circle
+    assert eighth.latitude_deg == pytest.approx(55.0)
+    assert (eighth.longitude_deg, eighth.altitude_m) == (20.0, -50.0)

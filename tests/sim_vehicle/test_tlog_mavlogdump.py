@@ -4,6 +4,7 @@ mid-record."""
 
 from __future__ import annotations
 
+import csv
 import json
 import subprocess
 import sys
@@ -17,6 +18,8 @@ from protocol.codec import Codec
 from protocol.dialect.generated import pdg as mav
 from protocol.messages import Heartbeat, Setpoint, VehicleState
 from sim_vehicle.tlog import TlogWriter
+from sim_vehicle.tlog_report import TlogRead, read_tlog
+from tests.pdg_command import pdg
 
 WALL0_S = 1_700_000_000.0
 STEPS = 3
@@ -130,3 +133,39 @@ def test_flush_writes_at_most_once_per_interval(tmp_path: Path) -> None:
         tlog.flush()  # within the interval: still buffered
         assert path.stat().st_size == 18
     assert path.stat().st_size == 36  # closing writes the rest
+
+
+@pytest.mark.timeout(90)
+def test_pdg_tlog_decodes_with_our_dialect_to_text_csv_and_plots(log: Path, tmp_path: Path) -> None:
+    done = pdg("tlog", str(log), "--types", "PDG_MASS,LOCAL_POSITION_NED",
+               "--csv", str(tmp_path / "csv"), "--plots", str(tmp_path / "plots"))  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert len(lines) == 2 * STEPS
+    assert "PDG_MASS {time_boot_ms : 0, mass_kg : 1900.0, propellant_kg : 300.0}" in lines[1]
+    assert lines[0].startswith("2023-11-14 22:13:20.250 LOCAL_POSITION_NED")  # WALL0_S + 0.25
+    with (tmp_path / "csv" / "PDG_MASS.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["time_boot_ms"], float(r["propellant_kg"])) for r in rows] == [
+        (str(100 * k), 300.0 - k) for k in range(STEPS)
+    ]
+    assert float(rows[0]["timestamp"]) == pytest.approx(WALL0_S + 0.25, abs=1e-6)
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [
+        "thrust.png",
+        "trajectory.png",
+    ]
+
+
+@pytest.mark.timeout(30)
+def test_pdg_tlog_reads_a_killed_run_and_counts_what_it_skipped(tmp_path: Path) -> None:
+    log = tmp_path / "lander.tlog"
+    last = write_log(log)
+    data = log.read_bytes()
+    log.write_bytes(data[: len(data) - last + 30])  # cut inside the last frame
+    read = TlogRead()
+    records = list(read_tlog(log, read))
+    assert len(records) == 1 + 3 * STEPS - 1
+    assert read.skipped == {"truncated": 1}
+    missing = pdg("tlog", str(tmp_path / "nope.tlog"))
+    assert missing.returncode == 2
+    assert "nope.tlog" in missing.stderr

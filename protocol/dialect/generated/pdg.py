@@ -6316,6 +6316,7 @@ enums["MAV_COMPONENT"][251] = EnumEntry("MAV_COMPONENT_ENUM_END", """""")
 # message IDs
 MAVLINK_MSG_ID_BAD_DATA = -1
 MAVLINK_MSG_ID_UNKNOWN = -2
+MAVLINK_MSG_ID_PROTOCOL_VERSION = 300
 MAVLINK_MSG_ID_PDG_MASS = 52500
 MAVLINK_MSG_ID_PDG_VEHICLE = 52501
 MAVLINK_MSG_ID_PDG_MISSION = 52502
@@ -6530,6 +6531,50 @@ MAVLINK_MSG_ID_HYGROMETER_SENSOR = 12920
 MAVLINK_MSG_ID_GLOBAL_POSITION_INT = 33
 MAVLINK_MSG_ID_AUTOPILOT_VERSION = 148
 MAVLINK_MSG_ID_HEARTBEAT = 0
+
+
+class MAVLink_protocol_version_message(MAVLink_message):
+    """
+    The MAVLink versions a system speaks: the answer to
+    MAV_CMD_REQUEST_PROTOCOL_VERSION (MAVLink protocol-version
+    microservice).
+    """
+
+    id = MAVLINK_MSG_ID_PROTOCOL_VERSION
+    msgname = "PROTOCOL_VERSION"
+    fieldnames = ["version", "min_version", "max_version", "spec_version_hash", "library_version_hash"]
+    ordered_fieldnames = ["version", "min_version", "max_version", "spec_version_hash", "library_version_hash"]
+    fieldtypes = ["uint16_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {}
+    native_format = bytearray(b"<HHHBB")
+    orders = [0, 1, 2, 3, 4]
+    lengths = [1, 1, 1, 8, 8]
+    array_lengths = [0, 0, 0, 8, 8]
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8B8B")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, version: int, min_version: int, max_version: int, spec_version_hash: Sequence[int], library_version_hash: Sequence[int]):
+        MAVLink_message.__init__(self, MAVLink_protocol_version_message.id, MAVLink_protocol_version_message.msgname)
+        self._fieldnames = MAVLink_protocol_version_message.fieldnames
+        self._instance_field = MAVLink_protocol_version_message.instance_field
+        self._instance_offset = MAVLink_protocol_version_message.instance_offset
+        self.version = version
+        self.min_version = min_version
+        self.max_version = max_version
+        self.spec_version_hash = spec_version_hash
+        self.library_version_hash = library_version_hash
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.version, self.min_version, self.max_version, self.spec_version_hash[0], self.spec_version_hash[1], self.spec_version_hash[2], self.spec_version_hash[3], self.spec_version_hash[4], self.spec_version_hash[5], self.spec_version_hash[6], self.spec_version_hash[7], self.library_version_hash[0], self.library_version_hash[1], self.library_version_hash[2], self.library_version_hash[3], self.library_version_hash[4], self.library_version_hash[5], self.library_version_hash[6], self.library_version_hash[7]), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_protocol_version_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_pdg_mass_message(MAVLink_message):
@@ -16776,6 +16821,7 @@ setattr(MAVLink_heartbeat_message, "name", mavlink_msg_deprecated_name_property(
 
 
 mavlink_map: Dict[int, Type[MAVLink_message]] = {
+    MAVLINK_MSG_ID_PROTOCOL_VERSION: MAVLink_protocol_version_message,
     MAVLINK_MSG_ID_PDG_MASS: MAVLink_pdg_mass_message,
     MAVLINK_MSG_ID_PDG_VEHICLE: MAVLink_pdg_vehicle_message,
     MAVLINK_MSG_ID_PDG_MISSION: MAVLink_pdg_mission_message,
@@ -17385,6 +17431,36 @@ class MAVLink(object):
         m._crc = crc
         m._header = MAVLink_header(msgId, incompat_flags, compat_flags, mlen, seq, srcSystem, srcComponent)
         return m
+
+    def protocol_version_encode(self, version: int, min_version: int, max_version: int, spec_version_hash: Sequence[int], library_version_hash: Sequence[int]) -> MAVLink_protocol_version_message:
+        """
+        The MAVLink versions a system speaks: the answer to
+        MAV_CMD_REQUEST_PROTOCOL_VERSION (MAVLink protocol-version
+        microservice).
+
+        version                   : The MAVLink version in use, times 100 (200 for MAVLink 2). (type:uint16_t)
+        min_version               : The oldest MAVLink version spoken, times 100. (type:uint16_t)
+        max_version               : The newest MAVLink version spoken, times 100. (type:uint16_t)
+        spec_version_hash         : First 8 bytes of the git hash of the message definitions; zeros when unknown. (type:uint8_t)
+        library_version_hash        : First 8 bytes of the git hash of the MAVLink library; zeros when unknown. (type:uint8_t)
+
+        """
+        return MAVLink_protocol_version_message(version, min_version, max_version, spec_version_hash, library_version_hash)
+
+    def protocol_version_send(self, version: int, min_version: int, max_version: int, spec_version_hash: Sequence[int], library_version_hash: Sequence[int], force_mavlink1: bool = False) -> None:
+        """
+        The MAVLink versions a system speaks: the answer to
+        MAV_CMD_REQUEST_PROTOCOL_VERSION (MAVLink protocol-version
+        microservice).
+
+        version                   : The MAVLink version in use, times 100 (200 for MAVLink 2). (type:uint16_t)
+        min_version               : The oldest MAVLink version spoken, times 100. (type:uint16_t)
+        max_version               : The newest MAVLink version spoken, times 100. (type:uint16_t)
+        spec_version_hash         : First 8 bytes of the git hash of the message definitions; zeros when unknown. (type:uint8_t)
+        library_version_hash        : First 8 bytes of the git hash of the MAVLink library; zeros when unknown. (type:uint8_t)
+
+        """
+        self.send(self.protocol_version_encode(version, min_version, max_version, spec_version_hash, library_version_hash), force_mavlink1=force_mavlink1)
 
     def pdg_mass_encode(self, time_boot_ms: int, mass_kg: float, propellant_kg: float) -> MAVLink_pdg_mass_message:
         """
