@@ -586,12 +586,14 @@ class GroundStation(Closing):
         }
 
     def _wall_message(self, msg_id: int) -> bytes:
-        return {
-            mav.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
-            mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
-            mav.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
-            mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self._gps_global_origin,
-        }[msg_id]()
+        return self._WALL_ENCODERS[msg_id](self)
+
+    _WALL_ENCODERS: Mapping[int, Callable[[GroundStation], bytes]] = {
+        mav.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
+        mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _extended_sys_state,
+        mav.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
+        mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: _gps_global_origin,
+    }
 
     # --- Streams: what the services ask of the station ----------------------------------------
 

@@ -324,9 +324,7 @@ class VehicleRuntime:
 
     def _publish_state(self) -> NavSample:
         sample = self.lander.report()
-        state = VehicleState(
-            sample.time_s, sample.r_m, sample.v_m_s, sample.mass_kg, sample.propellant_kg
-        )
+        state = _state_of(sample)
         self.link.send(state, self.guidance_peer)
         if self._ground is not None:
             self._ground.on_sample(self._ground_sample(state, final=False))
@@ -482,11 +480,8 @@ class VehicleRuntime:
             self._after_sample()
         if self.lander.done or self._aborted:
             if self._ground is not None:
-                final = self.lander.report()
-                state = VehicleState(
-                    final.time_s, final.r_m, final.v_m_s, final.mass_kg, final.propellant_kg
-                )
-                self._ground.on_sample(self._ground_sample(state, final=True))
+                final = _state_of(self.lander.report())
+                self._ground.on_sample(self._ground_sample(final, final=True))
             self._finish()
         else:
             self._publish_sample()
@@ -557,6 +552,12 @@ def _outcome_text(outcome: Outcome) -> tuple[str, int]:
     if outcome.crashed:
         return f"crashed: {figures}", MAV_SEVERITY_CRITICAL
     return f"not landed: {figures}", MAV_SEVERITY_ERROR
+
+
+def _state_of(sample: NavSample) -> VehicleState:
+    return VehicleState(
+        sample.time_s, sample.r_m, sample.v_m_s, sample.mass_kg, sample.propellant_kg
+    )
 
 
 def _observation(sample: NavSample) -> Observation:
