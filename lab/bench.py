@@ -9,10 +9,11 @@ Sections (``--sections`` picks some; each is a function returning a :class:`Sect
   signed) to receiving the setpoint answering it from a real guidance service, over zenoh and
   over UDP, as ratios to a raw zenoh echo of a payload of the same size measured in the same
   run. The service and the echo each run in a subprocess, so neither shares the bench's GIL.
-* ``lockstep``: the multiple of realtime of lockstep descents over zenoh (one vehicle, then
-  the whole of case 1 against one service), timed from the vehicles' tlogs.
+* ``lockstep``: the multiple of realtime of lockstep descents over zenoh (one vehicle, the
+  whole of case 1, then a fleet of 200 against one service), and the vehicle-seconds flown
+  per second, timed from the vehicles' tlogs.
 * ``campaign``: wall seconds of the Monte Carlo campaign (1000 draws, fuel-optimal reference
-  included) on every CPU.
+  included) on every CPU, with a fresh reference cache and again on the cache it filled.
 * ``capacity``: the fleet capacity N of ``pdg lab capacity`` over zenoh and over UDP (the most
   vehicles one service answers at 10 Hz with p99 latency under 20 ms and no failsafe
   trigger), every N tried; and each transport's floor, a bare echo on the service endpoint.
@@ -40,16 +41,16 @@ import threading
 import time
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, replace
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from lab import raw_baselines
 from lab.scripted_vehicle import recorded_descent, start_mission
-from lab.transport_floor import ECHO_CODE
 from pdg_errors import ConfigError, PdgError
 from protocol.codec import time_ms
-from protocol.errors import TransportTimeout
 from protocol.fleet_link import Transport
 from protocol.keyfile import write_key
 from protocol.link import MavlinkLink
@@ -58,13 +59,12 @@ from protocol.messages import (
     Setpoint,
 )
 from protocol.zenoh_transport import (
-    ZenohConfig,
-    ZenohVehicleTransport,
     open_session,
 )
 from service.guidance import LAWS, make_law
+from service.guidance.batch import ObservationBatch, ProblemBatch, put, take
 from service.guidance.problem import GuidanceProblem, Observation
-from service.launcher import ServiceProcess, free_port, helper_process
+from service.launcher import ServiceProcess, free_port, helper_process, wait_for_line
 from sim_vehicle.scenario import load_scenario
 from sim_vehicle.terminal_output import table_stream, write_json
 
@@ -149,6 +149,7 @@ def _observations() -> tuple[list[Observation], GuidanceProblem]:
 
 
 def guidance_step_us(steps: int, repeats: int) -> dict[str, float]:
+    """Microseconds per ``step`` (one vehicle) of each law on the recorded descent."""
     observations, problem = _observations()
     out = {}
     for name in sorted(LAWS):
@@ -163,6 +164,37 @@ def guidance_step_us(steps: int, repeats: int) -> dict[str, float]:
                     state, _, _ = law.step(state, obs, problem)
                     done += 1
             samples.append((time.perf_counter() - start) / done * 1e6)
+        out[name] = statistics.median(samples)
+    return out
+
+
+def guidance_fleet_us(vehicles: int, ticks: int, repeats: int) -> dict[str, float]:
+    """Microseconds per vehicle of ``step_many`` on ``vehicles`` copies of the recorded
+    descent, each at its own phase (spread evenly over the descent, so the batch mixes every
+    phase), over ``ticks`` steps; median over repeats. ``convex`` (one SOCP per vehicle) is
+    left out."""
+    observations, problem = _observations()
+    phases = np.arange(vehicles) * (len(observations) - ticks) // vehicles
+    problems = ProblemBatch.of([problem] * vehicles)
+    out = {}
+    for name in sorted(set(LAWS) - {"convex"}):
+        law = make_law(name)
+        state = law.reset_many(problems, ObservationBatch.of([observations[0]] * vehicles))
+        last = int(phases.max())
+        for tick in range(last):  # vehicle i starts last - phase_i ticks late
+            local = tick - (last - phases)
+            idx = np.flatnonzero(local >= 0)
+            obs = ObservationBatch.of([observations[k] for k in local[idx]])
+            stepped, _, _ = law.step_many(take(state, idx), obs, take(problems, idx))
+            state = put(state, idx, stepped)
+        batches = [ObservationBatch.of([observations[p + k] for p in phases]) for k in range(ticks)]
+        samples = []
+        for _ in range(repeats):
+            flown = state
+            start = time.perf_counter()
+            for obs in batches:
+                flown, _, _ = law.step_many(flown, obs, problems)
+            samples.append((time.perf_counter() - start) / (ticks * vehicles) * 1e6)
         out[name] = statistics.median(samples)
     return out
 
@@ -195,21 +227,34 @@ def convex_replan_ms(repeats: int) -> dict[str, float]:
 def guidance_section(ctx: Context) -> Section:
     steps = ctx.config.steps or ctx.pick(2000, 100)
     repeats = ctx.pick(5, 2)
+    vehicles, ticks = ctx.pick(1000, 20), ctx.pick(20, 5)
     us = guidance_step_us(steps, repeats)
+    fleet = guidance_fleet_us(vehicles, ticks, repeats)
     base = us["zemzev"]
     replan = convex_replan_ms(max(1, repeats // 2))
     data = {
         "us_per_step": us,
         "ratio_to_zemzev": {k: v / base for k, v in us.items()},
+        "us_per_vehicle_many": fleet,
+        "vehicles": vehicles,
         "convex_replan": replan,
         "steps": steps,
         "repeats": repeats,
     }
-    rows = [[name, f"{value:.1f}", f"{value / base:.2f}"] for name, value in us.items()]
+    rows = [
+        [
+            name,
+            f"{value:.1f}",
+            f"{value / base:.2f}",
+            f"{fleet[name]:.2f}" if name in fleet else "-",
+        ]
+        for name, value in us.items()
+    ]
     lines = [
-        f"Median of {repeats} repeats of the mean over {steps} steps.",
+        f"Median of {repeats} repeats of the mean over {steps} steps; `step_many` over "
+        f"{vehicles} vehicles, each at its own phase of the descent, over {ticks} steps.",
         "",
-        *_table(["law", "us/step", "x zemzev"], rows),
+        *_table(["law", "us/step", "x zemzev", f"us/vehicle at N={vehicles}"], rows),
         "",
         f"`convex` re-plan: median {replan['median_ms']:.1f} ms, p95 {replan['p95_ms']:.1f} ms, "
         f"max {replan['max_ms']:.1f} ms over {replan['replans']} re-plans at "
@@ -219,26 +264,6 @@ def guidance_section(ctx: Context) -> Section:
 
 
 # --- roundtrip ------------------------------------------------------------------------------
-
-
-def _echo_trips(port: int, payload: bytes) -> Trips:
-    """Round trips of ``payload`` through the echo process, one per ``next``, on the same
-    zenoh endpoints and session configuration the vehicles and the service use."""
-    with ZenohVehicleTransport(ZenohConfig.embedded_vehicle(port), "bench-echo") as transport:
-        transport.wait_matched(START_TIMEOUT_S)
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while True:  # the echo's reply publisher is declared on the first frame it hears
-            transport.send(payload)
-            with contextlib.suppress(TransportTimeout):
-                transport.recv(0.2)
-                break
-            if time.monotonic() > deadline:
-                raise TransportTimeout("the echo process does not answer")
-        while True:
-            start = time.perf_counter()
-            transport.send(payload)
-            transport.recv(REPLY_TIMEOUT_S)
-            yield time.perf_counter() - start
 
 
 def _await_setpoint(link: MavlinkLink, stamp_ms: int) -> None:
@@ -276,10 +301,17 @@ def roundtrip_section(ctx: Context) -> Section:
     signed = LinkOptions(key_file=ctx.key_file)
     payload = b"".join(vehicle_codec(signed, 1).encode(recorded_descent().states[0]))
     with contextlib.ExitStack() as stack:
-        echo_port = free_port()
-        echo = [sys.executable, "-c", ECHO_CODE, "zenoh", str(echo_port)]
-        stack.enter_context(helper_process(echo, ctx.work_dir / "echo.log"))
-        trips: dict[str, Trips] = {"zenoh_echo": _echo_trips(echo_port, payload)}
+        trips: dict[str, Trips] = {}
+        for kind, pinger in (
+            ("zenoh", raw_baselines.zenoh_trips),
+            ("udp", raw_baselines.udp_trips),
+        ):
+            echo_port = free_port()
+            log_path = ctx.work_dir / f"raw-echo-{kind}.log"
+            command = [sys.executable, "-c", raw_baselines.ECHO_CODE, kind, str(echo_port)]
+            echo = stack.enter_context(helper_process(command, log_path))
+            wait_for_line(echo, log_path, raw_baselines.UP_LINE, START_TIMEOUT_S, f"{kind} echo")
+            trips[f"{kind}_echo"] = pinger(echo_port, payload)
         for transport in ("zenoh", "udp"):
             port = free_port()
             link = replace(signed, transport=transport, port=port, udp_service=("127.0.0.1", port))
@@ -305,11 +337,10 @@ def roundtrip_section(ctx: Context) -> Section:
             for key in keys[r % len(keys) :] + keys[: r % len(keys)]:
                 samples[key] += [next(trips[key]) for _ in range(count // rounds)]
     results = {key: _spread_us(values) for key, values in samples.items()}
-    echo_us = results["zenoh_echo"]
     data: dict[str, Any] = {
         **results,
         "ratio_to_echo": {
-            t: {k: results[t][k] / echo_us[k] for k in ("median_us", "p99_us")}
+            t: {k: results[t][k] / results[f"{t}_echo"][k] for k in ("median_us", "p99_us")}
             for t in ("zenoh", "udp")
         },
         "payload_bytes": len(payload),
@@ -318,25 +349,28 @@ def roundtrip_section(ctx: Context) -> Section:
         "service": "subprocess",
     }
     labels = {
-        "zenoh_echo": "raw zenoh echo",
-        "zenoh": "state to setpoint, zenoh",
-        "udp": "state to setpoint, UDP",
+        "zenoh_echo": ("raw zenoh callback echo", "zenoh_echo"),
+        "zenoh": ("state to setpoint, zenoh", "zenoh_echo"),
+        "udp_echo": ("raw UDP echo", "udp_echo"),
+        "udp": ("state to setpoint, UDP", "udp_echo"),
     }
     rows = [
         [
             label,
             f"{results[key]['median_us']:.0f}",
             f"{results[key]['p99_us']:.0f}",
-            f"{results[key]['median_us'] / echo_us['median_us']:.2f}",
-            f"{results[key]['p99_us'] / echo_us['p99_us']:.2f}",
+            f"{results[key]['median_us'] / results[base]['median_us']:.2f}",
+            f"{results[key]['p99_us'] / results[base]['p99_us']:.2f}",
         ]
-        for key, label in labels.items()
+        for key, (label, base) in labels.items()
     ]
     lines = [
         f"{count // rounds * rounds} sequential round trips per path after {warmup} warm-up "
         f"ones, interleaved in {rounds} rounds; signed MAVLink 2, {len(payload)}-byte state "
-        f"payload; the service (law `{ROUND_TRIP_LAW}`, one process per transport) and the "
-        "echo each in their own process, on loopback.",
+        f"payload; the service (law `{ROUND_TRIP_LAW}`, one process per transport) and each "
+        "echo in their own process, on loopback. The echoes are third-party baselines "
+        "(`lab/raw_baselines.py`: zenoh-python's API and plain sockets only); each path's "
+        "ratio is to the echo on its own transport.",
         "",
         *_table(["path", "median us", "p99 us", "median x echo", "p99 x echo"], rows),
     ]
@@ -362,13 +396,42 @@ def tlog_descent_wall_s(path: Path) -> tuple[float, float]:
     return first, last
 
 
+LARGE_FLEET_GRID = {"rx_m": (-1800.0, 2000.0, 200.0), "vx_m_s": (60.0, 150.0, 10.0)}
+"""The large lockstep fleet: case 1's 20 downrange positions times 10 downrange speeds."""
+
+
+def _large_fleet_scenario(path: Path, quick: bool) -> Path:
+    """The paper's scenario with one case of 200 initial states (quick: 4): the large
+    lockstep fleet."""
+    text = resources.files("sim_vehicle").joinpath("scenarios/paper.toml").read_text()
+    start = text.index("[[cases]]")
+    (x0, x1, dx), (v0, v1, dv) = LARGE_FLEET_GRID["rx_m"], LARGE_FLEET_GRID["vx_m_s"]
+    if quick:  # 2 x 2 in the middle of the grid
+        x0, v0 = 0.0, 100.0
+        x1, v1 = x0 + dx, v0 + dv
+    grid = (
+        f"rx_m = {{ start = {x0}, stop = {x1}, step = {dx} }}, rz_m = 1500.0, "
+        f"vx_m_s = {{ start = {v0}, stop = {v1}, step = {dv} }}, vz_m_s = -75.0"
+    )
+    path.write_text(
+        text[:start]
+        + f'[[cases]]\nid = {LOCKSTEP_CASE}\nname = "large lockstep fleet"\ngrid = {{ {grid} }}\n'
+    )
+    return path
+
+
 def _fly_lockstep(
-    ctx: Context, link: LinkOptions, ics: tuple[int, ...], tag: str
+    ctx: Context,
+    link: LinkOptions,
+    ics: tuple[int, ...] | None,
+    tag: str,
+    scenario: Path | None = None,
 ) -> dict[str, Any]:
     from sim_vehicle.app import VehicleRunConfig, fly_all, vehicle_name
 
     out = ctx.work_dir / tag
     config = VehicleRunConfig(
+        scenario_path=scenario,
         case_id=LOCKSTEP_CASE,
         ics=ics,
         name_prefix=tag,
@@ -380,29 +443,35 @@ def _fly_lockstep(
     if failed:
         raise PdgError(f"lockstep {tag}: {failed[0]}")
     stamps = [
-        tlog_descent_wall_s(out / f"{vehicle_name(tag, LOCKSTEP_CASE, ic)}.tlog") for ic in ics
+        tlog_descent_wall_s(out / f"{vehicle_name(tag, LOCKSTEP_CASE, s.vehicle.ic)}.tlog")
+        for s in summaries
     ]
     wall = max(s[1] for s in stamps) - min(s[0] for s in stamps)
     sim = max(s.vehicle.outcome.t_end_s for s in summaries if s.vehicle.outcome is not None)
+    flown = sum(s.vehicle.outcome.t_end_s for s in summaries if s.vehicle.outcome is not None)
     return {
-        "vehicles": len(ics),
+        "vehicles": len(summaries),
         "sim_s": sim,
         "wall_s": wall,
         "x_realtime": sim / wall,
-        "vehicle_x_realtime": len(ics) * sim / wall,
+        "vehicle_x_realtime": flown / wall,
         "landed": sum(s.landed for s in summaries),
     }
 
 
 def lockstep_section(ctx: Context) -> Section:
+    """One vehicle, case 1's 20, and a fleet of 200 (quick: 2 and 4), each flown to its end
+    against one service process; "vehicle-s per s" counts the sim seconds every vehicle flew."""
     port = free_port()
     link = LinkOptions(port=port, key_file=ctx.key_file)
     n = len(load_scenario().case(LOCKSTEP_CASE).initial_states)
     fleet = tuple(range(ctx.pick(n, 2)))
+    large = _large_fleet_scenario(ctx.work_dir / "large-fleet.toml", ctx.config.quick)
     with ServiceProcess(ctx.work_dir, port, key_file=ctx.key_file, name="service-lockstep"):
         runs = {
             "one": _fly_lockstep(ctx, link, (n // 2,), "lockstep-one"),
             "fleet": _fly_lockstep(ctx, link, fleet, "lockstep-fleet"),
+            "large_fleet": _fly_lockstep(ctx, link, None, "lockstep-large", large),
         }
     rows = [
         [
@@ -416,8 +485,11 @@ def lockstep_section(ctx: Context) -> Section:
         for r in runs.values()
     ]
     lines = [
-        f"Lockstep descents of case {LOCKSTEP_CASE} over zenoh (signed), one service process "
-        "(default law); wall time from the first state sent to the last frame, from the tlogs.",
+        f"Lockstep descents over zenoh (signed), one service process (default law): one "
+        f"vehicle and all of case {LOCKSTEP_CASE}, then a fleet over a grid of case "
+        f"{LOCKSTEP_CASE}'s positions and downrange speeds. Wall time from the first state sent "
+        "to the last frame, from the tlogs; vehicle-s per s = the sim seconds all vehicles flew "
+        "/ that wall time.",
         "",
         *_table(["vehicles", "sim s", "wall s", "x realtime", "vehicle-s per s", "landed"], rows),
     ]
@@ -428,35 +500,74 @@ def lockstep_section(ctx: Context) -> Section:
 
 
 def campaign_section(ctx: Context) -> Section:
-    from sim_vehicle.campaign import CampaignConfig, run_campaign
+    """The in-process campaign (``pdg campaign``) twice on every CPU: with a fresh reference
+    cache (every reference solved) and again on the cache it filled (none solved). The SITL
+    campaign (``pdg campaign --sitl``) takes minutes per thousand draws and is not run here."""
+    from sim_vehicle.campaign import CampaignConfig, fly_campaign
 
     draws = ctx.pick(1000, 8)
     workers = os.cpu_count() or 1
-    config = CampaignConfig(draws=draws, workers=workers, quiet=True)
-    start = time.perf_counter()
-    records = run_campaign(config, load_scenario())
-    wall = time.perf_counter() - start
+    cache_dir = ctx.work_dir / "reference-cache"
+    config = CampaignConfig(draws=draws, workers=workers, quiet=True, cache_dir=cache_dir)
+    runs: dict[str, dict[str, Any]] = {}
+    for name in ("cold", "warm"):
+        start = time.perf_counter()
+        done = fly_campaign(config, load_scenario())
+        wall = time.perf_counter() - start
+        assert done.cache is not None
+        runs[name] = {
+            "wall_s": wall,
+            "s_per_draw": wall / len(done.records),
+            "flights_done_s": done.flight_wall_s,
+            # the cold run solves every reference, the warm one reads every one
+            "references_solved" if name == "cold" else "references_cached": (
+                done.cache["misses"] if name == "cold" else done.cache["hits"]
+            ),
+        }
     data = {
-        "draws": len(records),
+        "draws": draws,
         "workers": workers,
         "law": config.law,
         "reference": config.reference,
-        "wall_s": wall,
-        "s_per_draw": wall / len(records),
+        "flights": "batched",
+        **runs["cold"],
+        "warm": runs["warm"],
     }
-    lines = _table(
-        ["draws", "workers", "law", "fuel-optimal reference", "wall s", "s per draw"],
+    rows = [
         [
+            f"{name} ({'fresh cache' if name == 'cold' else 'the cache it filled'})",
+            str(draws),
+            str(workers),
+            config.law,
+            f"{run.get('references_solved', 0)} solved, {run.get('references_cached', 0)} cached",
+            f"{run['flights_done_s']:.1f}",
+            f"{run['wall_s']:.1f}",
+            f"{run['s_per_draw']:.3f}",
+        ]
+        for name, run in runs.items()
+    ]
+    lines = [
+        "Draws flown in batches (`step_many` against `propagate_many`) and fuel-optimal "
+        "references solved in parallel on spawned workers; the second run reads every "
+        "reference from the cache the first one filled (the records are the same).",
+        "",
+        *_table(
             [
-                str(len(records)),
-                str(workers),
-                config.law,
-                "yes" if config.reference else "no",
-                f"{wall:.1f}",
-                f"{wall / draws:.3f}",
-            ]
-        ],
-    )
+                "run",
+                "draws",
+                "workers",
+                "law",
+                "fuel-optimal references",
+                "flights done s",
+                "wall s",
+                "s per draw",
+            ],
+            rows,
+        ),
+        "",
+        "Through the real SITL (a `pdg service` process and a lockstep fleet over signed zenoh, "
+        "each draw checked against its in-process flight): `pdg campaign --sitl --draws 1000`.",
+    ]
     return Section(data, lines)
 
 
@@ -468,10 +579,12 @@ TRANSPORTS: tuple[Transport, ...] = ("zenoh", "udp")
 def capacity_section(ctx: Context) -> Section:
     """The fleet capacity (``pdg lab capacity``) over zenoh and over UDP: the most replayed vehicles
     one service answers at 10 Hz with p99 state-to-setpoint latency under 20 ms and no failsafe
-    trigger; and each transport's floor (``pdg lab floor``), an echo on the service
-    endpoint at 250, 500 and 1000 vehicles (quick: N = 5 and 10, and an echo of 5, for 2 s each;
-    figures meaningless). The zenoh figures keep their top-level keys; UDP's are under
-    ``udp``."""
+    trigger, with the load generator's own CPU per state; beside it, in the same run, the floor
+    at the capacity N (the same generator against a bare echo on zenoh's API or plain sockets,
+    :mod:`lab.raw_baselines`); and each transport's service-endpoint floor (``pdg lab floor``),
+    an echo on the service's own endpoint at 250, 500 and 1000 vehicles (quick: N = 5 and 10,
+    and echoes of 5, for 2 s each; figures meaningless). The zenoh figures keep their top-level
+    keys; UDP's are under ``udp``."""
     from lab.capacity import CapacityConfig, measure_capacity
     from lab.transport_floor import FloorConfig, measure_floor
 
@@ -484,27 +597,31 @@ def capacity_section(ctx: Context) -> Section:
     lines = [
         f"Capacity N = **{results['zenoh']['capacity']}** over zenoh, "
         f"**{results['udp']['capacity']}** over UDP (p99 < {config.p99_limit_ms:g} ms, no "
-        "failsafe trigger; the load generator shares the machine, its CPU is shown).",
+        "failsafe trigger; the load generator shares the machine, its CPU is shown). The last "
+        "row of each table is the floor at the capacity N: the same generator against a bare "
+        "echo (zenoh: a subscriber on every vehicle's key answering with `session.put`; UDP: a "
+        "socket sending each datagram back), which returns every state as it came.",
+    ]
+    header = [
+        "N",
+        "p50 ms",
+        "p99 ms",
+        "failsafe",
+        "service CPU",
+        "generator CPU",
+        "generator us/state",
+        "ok",
     ]
     for transport in TRANSPORTS:
-        rows = [
-            [
-                str(r["n"]),
-                _fmt(r["p50_ms"], ".2f"),
-                _fmt(r["p99_ms"], ".2f"),
-                str(r["failsafe_triggers"]),
-                _fmt(r["service_cpu"], ".2f"),
-                _fmt(r["generator_cpu"], ".2f"),
-                "yes" if r["ok"] else "no",
-            ]
-            for r in results[transport]["tried"]
-        ]
-        header = ["N", "p50 ms", "p99 ms", "failsafe", "service CPU", "generator CPU", "ok"]
+        result = results[transport]
+        rows = [_capacity_row(r, "yes" if r["ok"] else "no") for r in result["tried"]]
+        if result.get("floor") is not None:
+            rows.append(_capacity_row(result["floor"], f"floor ({result['floor']['echo']} echo)"))
         lines += ["", f"Over {transport}:", "", *_table(header, rows)]
     lines += [
         "",
-        "Transport floor: an echo holding the service's endpoint sends every state straight "
-        "back; its CPU per state answered is what the transport alone costs a service.",
+        "Service-endpoint floor: an echo holding the service's own endpoint sends every state "
+        "straight back; its CPU per state answered is what the transport alone costs a service.",
         "",
     ]
     rows = [
@@ -525,10 +642,29 @@ def capacity_section(ctx: Context) -> Section:
         "capacity": zenoh["capacity"],
         "at_capacity": zenoh["at_capacity"],
         "tried": zenoh["tried"],
-        "udp": {k: results["udp"][k] for k in ("capacity", "at_capacity", "tried")},
+        "capacity_floor": zenoh.get("floor"),
+        "udp": {
+            **{k: results["udp"][k] for k in ("capacity", "at_capacity", "tried")},
+            "capacity_floor": results["udp"].get("floor"),
+        },
         "floor": floors,
     }
     return Section(data, lines)
+
+
+def _capacity_row(r: dict[str, Any], verdict: str) -> list[str]:
+    """One N of the capacity search, or the floor (its echo's CPU where a service's is)."""
+    far = r["echo_cpu"] if "echo" in r else r["service_cpu"]
+    return [
+        str(r["n"]),
+        _fmt(r["p50_ms"], ".2f"),
+        _fmt(r["p99_ms"], ".2f"),
+        str(r["failsafe_triggers"]),
+        _fmt(far, ".2f"),
+        _fmt(r["generator_cpu"], ".2f"),
+        _fmt(r.get("generator_us_per_state"), ".0f"),
+        verdict,
+    ]
 
 
 def _fmt(value: float | None, spec: str) -> str:

@@ -1,12 +1,17 @@
 """``pdg lab capacity``: the most vehicles one guidance service answers in realtime at 10 Hz.
 
 A light load generator plays N vehicles against one real ``pdg service`` subprocess, over zenoh
-(embedded peer mode on loopback, one zenoh session for all N, a publisher per vehicle) or over
-UDP (a socket per vehicle, as N autopilots on one host would have): each vehicle does the real
-handshake (announcement, ACK of MISSION_START) and then replays a recorded descent of the
-default law, one state per control sample, in real signed MAVLink 2 frames made by the real
-:class:`~protocol.codec.Codec`. The vehicles' sample phases are spread evenly over the period.
-Replaying instead of integrating keeps a vehicle far cheaper than the SITL runtime.
+(embedded peer mode on loopback, one zenoh session for all N, ``session.put`` on each vehicle's
+key) or over UDP (a socket per vehicle, as N autopilots on one host would have): each vehicle
+does the real handshake (announcement, ACK of MISSION_START) and then replays a recorded
+descent of the default law, one state per control sample, in real signed MAVLink 2 frames. The
+vehicles' sample phases are spread evenly over the period. Replaying instead of integrating
+keeps a vehicle far cheaper than the SITL runtime, and so does making each distinct frame once
+with the real :class:`~protocol.codec.Codec` and only stamping it per send (sequence number,
+source, signing timestamp, CRC, signature: :class:`~lab.scripted_vehicle.FrameStamper`), and
+reading an answer's stamp after checking its CRC and signature without decoding the rest
+(:func:`~lab.scripted_vehicle.answer_stamp`). The generator sends each turn's due states in one
+batch and then sleeps on its link until an answer arrives or the next state is due.
 
 Each state's latency runs from its publication to the arrival of the setpoint that echoes its
 stamp. A state whose answer takes longer than one control sample (or never comes) leaves the
@@ -15,6 +20,11 @@ vehicle's freshest setpoint older than ``dt`` at the next sample boundary, where
 
 N passes when p99 latency < ``p99_limit_ms`` and no failsafe triggers; the search doubles N
 until it fails (or reaches ``max_n``), then bisects. Every N gets a fresh service process.
+
+The floor beside it (:func:`measure_floor_n`, in the same run): the same generator at the
+capacity N against a bare fan-out echo written on zenoh's API alone (or a bare UDP echo,
+:mod:`lab.raw_baselines`), which sends every state straight back: its latency, the echo's CPU
+and the generator's own CPU per state are what any service on that transport starts from.
 """
 
 from __future__ import annotations
@@ -33,28 +43,44 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from lab.scripted_vehicle import mission_start_ack, recorded_descent
+from lab import raw_baselines
+from lab.scripted_vehicle import (
+    AnswerCheck,
+    FrameStamper,
+    FrameTemplate,
+    mission_start_ack,
+    recorded_descent,
+    signing_units,
+)
 from pdg_errors import ConfigError
-from protocol.codec import Codec, split_frames
+from protocol.codec import Codec, split_frames, time_ms
+from protocol.dialect.generated import pdg as mav
 from protocol.errors import DecodeError
 from protocol.fleet_link import FleetLink, Transport, fleet_link, vehicle_names, wait_heard
 from protocol.keyfile import write_key
 from protocol.links import SERVICE_SYSTEM_ID
-from protocol.messages import (
-    Heartbeat,
-    Setpoint,
-    StatusText,
-)
-from protocol.signing import Signing, parse_key
+from protocol.messages import Command, CommandAck, CommandResult, Heartbeat, StatusText
+from protocol.signing import Signing, generate_key, parse_key
 from service.guidance import DEFAULT_LAW
-from service.launcher import ServiceProcess, free_port
+from service.launcher import ServiceProcess, free_port, helper_process, wait_for_line
 from sim_vehicle.terminal_output import table_stream, write_json
 
 MAX_SYSTEM_ID = SERVICE_SYSTEM_ID - 1
 """Vehicles use system ids 1..249 (250 is the service)."""
 MAX_VEHICLES = MAX_SYSTEM_ID * 255
 POLL_S = 0.0005
-"""The generator looks for arrived setpoints at least this often [s]."""
+"""How often ``pdg lab floor``'s player looks for answers (:mod:`lab.transport_floor`); this
+module's generator sleeps on its link instead (:meth:`~protocol.fleet_link.FleetLink.wait`)."""
+START_TIMEOUT_S = 20.0
+TURN_S = 0.0005
+"""The generator's turns start at most this often [s]: between two turns it sleeps on its link
+(woken by what arrives, or when its next state is due) but never less than this after the
+last turn began. A look at an empty zenoh inbox costs two thread switches; a turn per arrival
+at a thousand vehicles cost the generator more than the states it sent. An answer is
+therefore taken (and timed) up to this long after it came: latencies err long, by at most
+this."""
+SEND_BATCH = 64
+"""Most payloads the generator sends before it looks at what has arrived."""
 
 
 # --- pure parts ---------------------------------------------------------------------------------
@@ -131,12 +157,55 @@ def process_cpu_s(pid: int) -> float:
 
 # --- the load generator ---------------------------------------------------------------------------
 
+_SETPOINT_ID = mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+_STATE_ID = mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED  # a state's first half: what an echo returns
+_DECODED_IDS = frozenset({mav.MAVLINK_MSG_ID_COMMAND_LONG, mav.MAVLINK_MSG_ID_STATUSTEXT})
+"""What the generator decodes in full (commands, events); heartbeats and diagnostics it only
+counts."""
+
+
+@dataclass(frozen=True)
+class Replay:
+    """The frames every replayed vehicle sends, made once by the real Codec: the recorded
+    descent's states (one two-frame message per sample) with their stamps, the heartbeats,
+    the announcement and the ACK of MISSION_START."""
+
+    states: tuple[tuple[FrameTemplate, ...], ...]
+    stamps: tuple[int, ...]
+    heartbeat_idle: tuple[FrameTemplate, ...]
+    heartbeat_active: tuple[FrameTemplate, ...]
+    announcement: tuple[FrameTemplate, ...]
+    ack: tuple[FrameTemplate, ...]
+    dt_s: float
+
+    @classmethod
+    def of_recorded_descent(cls) -> Replay:
+        descent = recorded_descent()
+        codec = Codec(1, 1)  # the payloads only: each vehicle stamps and signs its own
+
+        def templates(message: Any, target: int = 0) -> tuple[FrameTemplate, ...]:
+            frames = codec.encode(message, target_system=target)
+            return tuple(FrameTemplate.of(f) for f in frames)
+
+        ack = CommandAck(Command.MISSION_START, CommandResult.ACCEPTED)
+        return cls(
+            states=tuple(templates(state) for state in descent.states),
+            stamps=tuple(time_ms(state.time_s) for state in descent.states),
+            heartbeat_idle=templates(Heartbeat(is_guidance=False, active=False)),
+            heartbeat_active=templates(Heartbeat(is_guidance=False, active=True)),
+            announcement=templates(descent.announcement),
+            ack=templates(ack, SERVICE_SYSTEM_ID),
+            dt_s=descent.announcement.dt_s,
+        )
+
 
 @dataclass
 class _Vehicle:
     index: int
     name: str
     codec: Codec
+    """Decodes what the generator decodes in full (the service's commands and events)."""
+    stamper: FrameStamper
     started: bool = False
     sample: int = 0
     sent: dict[int, tuple[float, bool]] = field(default_factory=dict)
@@ -144,63 +213,92 @@ class _Vehicle:
 
 
 class LoadGenerator:
-    """N replayed vehicles on one :class:`FleetLink`; :meth:`run` plays them in realtime."""
+    """N replayed vehicles on one :class:`FleetLink`; :meth:`run` plays them in realtime.
 
-    def __init__(self, fleet: FleetLink, n: int, key: bytes | None):
-        descent = recorded_descent()
-        self.states, self.announcement = descent.states, descent.announcement
-        self.dt_s = self.announcement.dt_s
+    ``echo``: the far end is a bare echo, not a service: every vehicle streams from the start
+    (no handshake), and the answer to a state is the state itself, sent back."""
+
+    def __init__(self, fleet: FleetLink, n: int, key: bytes | None, echo: bool = False):
+        self.replay = Replay.of_recorded_descent()
+        self.dt_s = self.replay.dt_s
         self.n = n
+        self.key = key
         self.statustexts = 0
+        self.rejected = 0
+        """Answers refused (bad CRC or signature, or not decodable)."""
+        self.other_frames = 0
+        """Frames only counted (heartbeats, diagnostics, acknowledgements)."""
+        self.states_sent = 0
         self.fleet = fleet
+        self._answers = AnswerCheck(key, frozenset({_STATE_ID if echo else _SETPOINT_ID}))
         self._order: list[_Vehicle] = []
         for i, name in enumerate(vehicle_names(n)):
             system_id, component_id = vehicle_ids(i)
-            signing = None if key is None else Signing(key, system_id % 256)
-            self._order.append(_Vehicle(i, name, Codec(system_id, component_id, signing)))
+            link_id = system_id % 256
+            codec = Codec(system_id, component_id, None if key is None else Signing(key, link_id))
+            stamper = FrameStamper(system_id, component_id, key, link_id)
+            self._order.append(_Vehicle(i, name, codec, stamper, started=echo))
         self.vehicles = {v.name: v for v in self._order}
         self.latencies: list[float | None] = []
 
-    def _send(self, vehicle: _Vehicle, message: Any, target: int = 0) -> None:
-        frames = vehicle.codec.encode(message, target_system=target)
-        self.fleet.send(vehicle.index, b"".join(frames))
-
-    def _slot(self, vehicle: _Vehicle, sample_of_slot: int, in_window: bool) -> None:
-        """One vehicle's turn: re-announce once a second until started, else send a state."""
+    def _slot(
+        self, vehicle: _Vehicle, sample_of_slot: int, in_window: bool, now_units: int, out: list
+    ) -> None:
+        """One vehicle's turn: re-announce once a second until started, else send a state
+        (with a heartbeat once a second). Payloads go to ``out``, sent with the turn's."""
+        replay, stamper = self.replay, vehicle.stamper
         if not vehicle.started:
             if sample_of_slot % 10 == 0:
-                self._send(vehicle, Heartbeat(is_guidance=False, active=False))
-                self._send(vehicle, self.announcement)
+                out.append((vehicle.index, stamper.payload(replay.heartbeat_idle, now_units)))
+                out.append((vehicle.index, stamper.payload(replay.announcement, now_units)))
             return
-        if vehicle.sample >= len(self.states):
+        k = vehicle.sample
+        if k >= len(replay.states):
             return  # the recording is flown out
-        state = self.states[vehicle.sample]
-        if vehicle.sample % 10 == 0:
-            self._send(vehicle, Heartbeat(is_guidance=False, active=True))
-        vehicle.sample += 1
-        frames = b"".join(vehicle.codec.encode(state))
-        vehicle.sent[round(state.time_s * 1000)] = (time.monotonic(), in_window)
-        self.fleet.send(vehicle.index, frames)
+        if k % 10 == 0:
+            out.append((vehicle.index, stamper.payload(replay.heartbeat_active, now_units)))
+        vehicle.sample = k + 1
+        vehicle.sent[replay.stamps[k]] = (time.monotonic(), in_window)
+        out.append((vehicle.index, stamper.payload(replay.states[k], now_units)))
+        self.states_sent += 1
 
     def _drain(self) -> None:
         """Take in what has arrived; a setpoint's arrival is when it is taken (conservative)."""
+        check = self._answers
+        answer_ids, stamp_of = check.msg_ids, check.stamp
+        acks: list[tuple[int, bytes]] = []
         for index, payload in self.fleet.drain():
             arrived = time.monotonic()
             vehicle = self._order[index]
             for frame in split_frames(payload):
-                try:
-                    msg = vehicle.codec.decode(frame).message
-                except DecodeError:
-                    continue
-                if isinstance(msg, Setpoint):
-                    sent = vehicle.sent.pop(round(msg.time_s * 1000), None)
+                msg_id = frame[7] | (frame[8] << 8) | (frame[9] << 16) if len(frame) > 9 else -1
+                if msg_id in answer_ids:
+                    stamp = stamp_of(frame)
+                    if stamp is None:
+                        self.rejected += 1
+                        continue
+                    sent = vehicle.sent.pop(stamp, None)
                     if sent is not None and sent[1]:
                         self.latencies.append(arrived - sent[0])
-                elif (ack := mission_start_ack(msg)) is not None:
-                    vehicle.started = True
-                    self._send(vehicle, ack, SERVICE_SYSTEM_ID)
-                elif isinstance(msg, StatusText):
-                    self.statustexts += 1
+                elif msg_id in _DECODED_IDS:
+                    self._decoded(vehicle, frame, acks)
+                else:
+                    self.other_frames += 1
+        if acks:
+            self.fleet.send_many(acks)
+
+    def _decoded(self, vehicle: _Vehicle, frame: bytes, acks: list[tuple[int, bytes]]) -> None:
+        try:
+            msg = vehicle.codec.decode(frame).message
+        except DecodeError:
+            self.rejected += 1
+            return
+        if mission_start_ack(msg) is not None:
+            vehicle.started = True
+            units = signing_units(time.time())
+            acks.append((vehicle.index, vehicle.stamper.payload(self.replay.ack, units)))
+        elif isinstance(msg, StatusText):
+            self.statustexts += 1
 
     def run(
         self,
@@ -215,22 +313,36 @@ class LoadGenerator:
         t0 = time.monotonic()
         begin, end = t0 + warmup_s, t0 + warmup_s + window_s
         slot, window_open = 0, False
+        order, fleet, n, dt = self._order, self.fleet, self.n, self.dt_s
         while stop is None or not stop.is_set():
             now = time.monotonic()
             if now >= end + self.dt_s:
                 break
-            due = t0 + slot_time(slot, self.n, self.dt_s)
-            while due <= now and due < end:
-                if not window_open and due >= begin:
-                    window_open = True
-                    if on_window is not None:
-                        on_window(True)
-                self._slot(self._order[slot % self.n], slot // self.n, window_open)
-                slot += 1
-                due = t0 + slot_time(slot, self.n, self.dt_s)
+            due = t0 + slot_time(slot, n, dt)
+            if due <= now and due < end:
+                units = signing_units(time.time())
+                out: list[tuple[int, bytes]] = []
+                while due <= now and due < end:
+                    if not window_open and due >= begin:
+                        if out:
+                            fleet.send_many(out)
+                            out = []
+                        window_open = True
+                        if on_window is not None:
+                            on_window(True)
+                    self._slot(order[slot % n], slot // n, window_open, units, out)
+                    slot += 1
+                    due = t0 + slot_time(slot, n, dt)
+                    if len(out) >= SEND_BATCH:  # a long burst (a late turn): answers in between
+                        fleet.send_many(out)
+                        out = []
+                        self._drain()
+                fleet.send_many(out)
             self._drain()
-            wake = min(due, end + self.dt_s, time.monotonic() + POLL_S)
-            time.sleep(max(wake - time.monotonic(), 0.0))
+            spare = now + TURN_S - time.monotonic()
+            if spare > 0.0:  # let a turn's worth of answers and slots gather
+                time.sleep(spare)
+            fleet.wait(min(due, end + self.dt_s) - time.monotonic())
         if on_window is not None and window_open:
             on_window(False)
         self._drain()
@@ -253,6 +365,8 @@ class CapacityConfig:
     sign: bool = True
     transport: Transport = "zenoh"
     json_path: str | None = None
+    floor: bool = True
+    """Also measure the floor (:func:`measure_floor_n`) at the capacity N."""
 
 
 @contextlib.contextmanager
@@ -289,9 +403,34 @@ def loaded_service(
         yield service, generator
 
 
+class _Window:
+    """CPU marks of the far end's process and of the generator at the window's two ends."""
+
+    def __init__(self, generator: LoadGenerator, pid: int) -> None:
+        self._generator, self._pid = generator, pid
+        self.marks: dict[str, tuple[float, float, float, int]] = {}
+
+    def __call__(self, start: bool) -> None:
+        self.marks["start" if start else "end"] = (
+            time.monotonic(),
+            process_cpu_s(self._pid),
+            time.process_time(),
+            self._generator.states_sent,
+        )
+
+    def figures(self) -> dict[str, float | None]:
+        """The far end's and the generator's CPU (fractions of one core), and the generator's
+        CPU per state it sent [us], over the window."""
+        (w0, s0, g0, n0), (w1, s1, g1, n1) = self.marks["start"], self.marks["end"]
+        return {
+            "far_cpu": (s1 - s0) / (w1 - w0),
+            "generator_cpu": (g1 - g0) / (w1 - w0),
+            "generator_us_per_state": (g1 - g0) / (n1 - n0) * 1e6 if n1 > n0 else None,
+        }
+
+
 def measure_n(n: int, config: CapacityConfig) -> dict[str, Any]:
     """One service process loaded with ``n`` vehicles: latency and CPU figures of the window."""
-    marks: dict[str, tuple[float, float, float]] = {}
     with (
         tempfile.TemporaryDirectory(prefix="pdg-capacity-") as tmp,
         loaded_service(n, Path(tmp), config.sign, config.law, config.transport) as (
@@ -299,26 +438,21 @@ def measure_n(n: int, config: CapacityConfig) -> dict[str, Any]:
             generator,
         ),
     ):
-
-        def on_window(start: bool) -> None:
-            marks["start" if start else "end"] = (
-                time.monotonic(),
-                process_cpu_s(service.process.pid),
-                time.process_time(),
-            )
-
-        latencies = generator.run(config.warmup_s, config.window_s, None, on_window)
+        window = _Window(generator, service.process.pid)
+        latencies = generator.run(config.warmup_s, config.window_s, None, window)
         rc, stop_s = service.stop()
         stats = service.stats()
-    (w0, s0, g0), (w1, s1, g1) = marks["start"], marks["end"]
+    cpu = window.figures()
     result: dict[str, Any] = {
         "n": n,
         "transport": config.transport,
         **summarize(latencies, generator.dt_s),
     }
     result["started"] = sum(v.started for v in generator.vehicles.values())
-    result["service_cpu"] = (s1 - s0) / (w1 - w0)
-    result["generator_cpu"] = (g1 - g0) / (w1 - w0)
+    result["service_cpu"] = cpu["far_cpu"]
+    result["generator_cpu"] = cpu["generator_cpu"]
+    result["generator_us_per_state"] = cpu["generator_us_per_state"]
+    result["generator_rejected"] = generator.rejected
     result["superseded"] = stats.get("superseded")
     result["decode_rejections"] = stats.get("decode_rejections")
     result["service_errors"] = stats.get("errors")
@@ -328,24 +462,73 @@ def measure_n(n: int, config: CapacityConfig) -> dict[str, Any]:
     return result
 
 
+FLOOR_ECHOES: dict[Transport, raw_baselines.Echo] = {"zenoh": "zenoh-fanout", "udp": "udp"}
+
+
+def measure_floor_n(n: int, config: CapacityConfig) -> dict[str, Any]:
+    """The floor at ``n`` vehicles: the same generator (signed frames, a fresh key) against
+    the bare echo of ``config.transport`` (:data:`FLOOR_ECHOES`, :mod:`lab.raw_baselines`: on
+    zenoh, a subscriber on every vehicle's ``out`` key answering each sample with
+    ``session.put`` on its ``in`` key; on UDP, one socket sending every datagram back), which
+    returns each state as it came. Latency and CPU figures of the window, as
+    :func:`measure_n`'s (``echo_cpu`` for ``service_cpu``)."""
+    key = parse_key(generate_key()) if config.sign else None
+    port = free_port()
+    command = [sys.executable, "-c", raw_baselines.ECHO_CODE, FLOOR_ECHOES[config.transport]]
+    with tempfile.TemporaryDirectory(prefix="pdg-floor-") as tmp:
+        log = Path(tmp) / "echo.log"
+        with helper_process([*command, str(port)], log) as process:
+            wait_for_line(process, log, raw_baselines.UP_LINE, START_TIMEOUT_S, "the bare echo")
+            with fleet_link(config.transport, port, n) as fleet:
+                wait_heard(fleet, START_TIMEOUT_S)
+                generator = LoadGenerator(fleet, n, key, echo=True)
+                window = _Window(generator, process.pid)
+                latencies = generator.run(config.warmup_s, config.window_s, None, window)
+    cpu = window.figures()
+    result: dict[str, Any] = {
+        "n": n,
+        "transport": config.transport,
+        "echo": FLOOR_ECHOES[config.transport],
+        **summarize(latencies, generator.dt_s),
+        "echo_cpu": cpu["far_cpu"],
+        "generator_cpu": cpu["generator_cpu"],
+        "generator_us_per_state": cpu["generator_us_per_state"],
+        "generator_rejected": generator.rejected,
+    }
+    answered = result["states"] * (1.0 - result["unanswered_fraction"])
+    rate = answered / config.window_s
+    result["echo_us_per_state"] = cpu["far_cpu"] / rate * 1e6 if rate else None
+    return result
+
+
 HEADER = (
     f"{'N':>6} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'unans.':>7} {'failsafe':>8} "
-    f"{'svc CPU':>8} {'gen CPU':>8}  ok"
+    f"{'svc CPU':>8} {'gen CPU':>8} {'gen us/st':>9}  ok"
 )
 
 
+def _us(value: float | None) -> str:
+    return "-" if value is None else f"{value:.0f}"
+
+
 def format_row(r: dict[str, Any]) -> str:
+    """One N's row; a floor row shows the echo's CPU where a service row shows the
+    service's, and says ``floor`` for ok."""
+    far = r["echo_cpu"] if "echo" in r else r["service_cpu"]
+    verdict = "floor" if "echo" in r else ("yes" if r["ok"] else "no")
     return (
         f"{r['n']:>6} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} {r['max_ms']:>8.2f} "
         f"{r['unanswered_fraction']:>7.2%} {r['failsafe_triggers']:>8} "
-        f"{r['service_cpu']:>8.0%} {r['generator_cpu']:>8.0%}  {'yes' if r['ok'] else 'no'}"
+        f"{far:>8.0%} {r['generator_cpu']:>8.0%} {_us(r['generator_us_per_state']):>9}  {verdict}"
     )
 
 
 def measure_capacity(config: CapacityConfig, out: TextIO | None = None) -> dict[str, Any]:
     """Search N: the largest passing N (``capacity``, 0 if none), its figures
-    (``at_capacity``) and every N tried (``tried``). Each row is printed to ``out`` as it is
-    measured. CPU figures are fractions of one core over the measured window."""
+    (``at_capacity``), every N tried (``tried``) and, unless ``config.floor`` is off, the
+    floor at the capacity N (``floor``, :func:`measure_floor_n`). Each row is printed to
+    ``out`` as it is measured. CPU figures are fractions of one core over the measured
+    window; ``generator_us_per_state`` is the generator's CPU per state sent."""
     if not 1 <= config.start_n <= config.max_n <= MAX_VEHICLES:
         raise ConfigError("capacity", f"need 1 <= start <= max <= {MAX_VEHICLES}")
     if not (config.window_s > 0 and config.warmup_s >= 0):
@@ -367,13 +550,19 @@ def measure_capacity(config: CapacityConfig, out: TextIO | None = None) -> dict[
                 n = ns.send(result["ok"])
             except StopIteration:
                 break
+        best = max((r for r in tried if r["ok"]), key=lambda r: r["n"], default=None)
+        floor = None
+        if config.floor:  # at the capacity, or where the search started if nothing passed
+            floor = measure_floor_n(config.start_n if best is None else best["n"], config)
+            if out is not None:
+                print(format_row(floor), file=out, flush=True)
     finally:
         sys.setswitchinterval(old_interval)
-    best = max((r for r in tried if r["ok"]), key=lambda r: r["n"], default=None)
     return {
         "capacity": best["n"] if best else 0,
         "at_capacity": best,
         "tried": tried,
+        "floor": floor,
         "config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(config).items()},
         "cpu_count": os.cpu_count(),
     }
@@ -394,6 +583,15 @@ def run(config: CapacityConfig) -> int:
             f"fleet capacity over {config.transport}: N = {best['n']} (p99 "
             f"{best['p99_ms']:.1f} ms; service {best['service_cpu']:.0%} of a core, load "
             f"generator {best['generator_cpu']:.0%})",
+            file=out,
+        )
+    floor = result["floor"]
+    if floor is not None:
+        print(
+            f"floor over {config.transport} at N = {floor['n']} (bare {floor['echo']} echo): "
+            f"p99 {floor['p99_ms']:.1f} ms, echo {floor['echo_cpu']:.0%} of a core "
+            f"({_us(floor['echo_us_per_state'])} us per state), load generator "
+            f"{floor['generator_cpu']:.0%} ({_us(floor['generator_us_per_state'])} us per state)",
             file=out,
         )
     write_json(result, config.json_path)

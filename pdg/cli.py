@@ -407,6 +407,39 @@ def build_parser() -> argparse.ArgumentParser:
         type=_integer(2),
         help="SOCP intervals of the first solve (default 50; checked at 2x, refined at 500)",
     )
+    p.add_argument(
+        "--cache-dir",
+        type=_folder,
+        metavar="DIR",
+        help="reference cache folder (default $XDG_CACHE_HOME/pdg/references or "
+        "~/.cache/pdg/references); the records are the same with or without it",
+    )
+    p.add_argument("--no-cache", action="store_true", help="solve every reference afresh")
+    p.add_argument(
+        "--no-batch",
+        action="store_true",
+        help="fly the draws one by one (the scalar loop) instead of in batches",
+    )
+    p.add_argument(
+        "--sitl",
+        action="store_true",
+        help="fly the draws through a pdg service process and a SITL fleet over signed "
+        "zenoh (lockstep), and check each against the in-process flight; exit 1 if any differs",
+    )
+    p.add_argument(
+        "--sitl-wave",
+        type=_integer(1),
+        default=200,
+        metavar="N",
+        help="SITL vehicles flown at once, at most 249 (200)",
+    )
+    p.add_argument(
+        "--out",
+        type=_folder,
+        metavar="DIR",
+        help="with --sitl: where the service's config, log, stats and the run's signing key "
+        "go (default: a temporary folder, removed afterwards)",
+    )
     _add_scenario(p, "base scenario")
     _add_quiet(p)
 
@@ -670,6 +703,7 @@ def _reference(args: argparse.Namespace) -> int:
 
 def _campaign(args: argparse.Namespace) -> int:
     from sim_vehicle.campaign import REFERENCE_NODES, CampaignConfig, run
+    from sim_vehicle.reference_cache import default_cache_dir
 
     return run(
         CampaignConfig(
@@ -683,6 +717,11 @@ def _campaign(args: argparse.Namespace) -> int:
             reference_nodes=args.reference_nodes or REFERENCE_NODES,
             scenario_path=args.scenario,
             quiet=args.quiet,
+            cache_dir=None if args.no_cache else (args.cache_dir or default_cache_dir()),
+            batched=not args.no_batch,
+            sitl=args.sitl,
+            sitl_dir=args.out,
+            sitl_wave=args.sitl_wave,
         )
     )
 

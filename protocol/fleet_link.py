@@ -1,6 +1,9 @@
 """The links of a fleet of N vehicles in one process, as the benchmarks' load generators hold
-them: over zenoh, one session with a publisher per vehicle and one subscriber for all; over UDP,
-a socket per vehicle. Vehicles are addressed by index."""
+them: over zenoh, one session putting on each vehicle's key (``session.put``, no publisher per
+vehicle: in zenoh-python that costs about ten times as much at a thousand vehicles) and one
+subscriber for all; over UDP, a socket per vehicle. Vehicles are addressed by index. A
+generator sends a turn's payloads in one :meth:`FleetLink.send_many` and sleeps in
+:meth:`FleetLink.wait` until something arrives or its next send is due."""
 
 from __future__ import annotations
 
@@ -9,7 +12,7 @@ import resource
 import select
 import socket
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any, Literal, Protocol
 
 import zenoh
@@ -20,6 +23,8 @@ from protocol.zenoh_transport import ZenohConfig, ZenohFleetInbox, open_session
 
 Transport = Literal["zenoh", "udp"]
 INBOX_CAPACITY = 1 << 16
+FALLBACK_POLL_S = 0.0005
+"""How long :meth:`ZenohFleet.wait` sleeps at most when the inbox cannot wake it [s]."""
 
 
 def vehicle_names(n: int, prefix: str = "cap") -> list[str]:
@@ -30,6 +35,14 @@ class FleetLink(Protocol):
     """How the generator's N vehicles reach the service: by vehicle index."""
 
     def send(self, index: int, payload: bytes) -> None: ...
+
+    def send_many(self, items: Sequence[tuple[int, bytes]]) -> None:
+        """Send each (vehicle index, payload), in order."""
+        ...
+
+    def wait(self, timeout_s: float) -> None:
+        """Return when something may have arrived, or after ``timeout_s``."""
+        ...
 
     def drain(self) -> Iterator[tuple[int, bytes]]:
         """What has arrived, without waiting: (vehicle index, payload)."""
@@ -47,28 +60,42 @@ class FleetLink(Protocol):
 
 
 class ZenohFleet:
-    """A publisher per vehicle on ``pdg/<name>/mavlink/out``, all on one session, and the
-    process's one :class:`ZenohFleetInbox` on every vehicle's ``in`` key."""
+    """``session.put`` on each vehicle's ``pdg/<name>/mavlink/out`` key (congestion control
+    ``BLOCK``, as the vehicles' own publishers), and the process's one
+    :class:`ZenohFleetInbox` on every vehicle's ``in`` key. One publisher, vehicle 0's, is
+    declared only to tell when the service hears the fleet (:meth:`heard`); nothing is sent
+    through it."""
 
     def __init__(self, session: zenoh.Session, names: list[str]) -> None:
+        self._session = session
         self._index = {name: i for i, name in enumerate(names)}
-        self._entities: list[Any] = []
+        self._keys = [keys.vehicle_out(name) for name in names]
+        self._block = zenoh.CongestionControl.BLOCK
+        self._probe: Any = None
         self._inbox: ZenohFleetInbox | None = None
         try:
-            self._publishers: list[Any] = []
-            for name in names:
-                pub = session.declare_publisher(
-                    keys.vehicle_out(name), congestion_control=zenoh.CongestionControl.BLOCK
-                )
-                self._entities.append(pub)
-                self._publishers.append(pub)
+            self._probe = session.declare_publisher(self._keys[0])
             self._inbox = ZenohFleetInbox(session, INBOX_CAPACITY)
         except BaseException:
             self.close()
             raise
+        self._inbox_wait = getattr(self._inbox, "wait", None)
 
     def send(self, index: int, payload: bytes) -> None:
-        self._publishers[index].put(payload)
+        self._session.put(self._keys[index], payload, congestion_control=self._block)
+
+    def send_many(self, items: Sequence[tuple[int, bytes]]) -> None:
+        put, keys_, block = self._session.put, self._keys, self._block
+        for index, payload in items:
+            put(keys_[index], payload, congestion_control=block)
+
+    def wait(self, timeout_s: float) -> None:
+        if timeout_s <= 0.0:
+            return
+        if self._inbox_wait is not None:
+            self._inbox_wait(timeout_s)
+        else:
+            time.sleep(min(timeout_s, FALLBACK_POLL_S))
 
     def drain(self) -> Iterator[tuple[int, bytes]]:
         assert self._inbox is not None, "drained after close"
@@ -82,16 +109,16 @@ class ZenohFleet:
         return self._inbox.discard()
 
     def heard(self) -> bool:
-        return bool(self._publishers[0].matching_status.matching)
+        return self._probe is not None and bool(self._probe.matching_status.matching)
 
     def close(self) -> None:
         if self._inbox is not None:
             self._inbox.close()
             self._inbox = None
-        for entity in reversed(self._entities):
+        if self._probe is not None:
             with contextlib.suppress(zenoh.ZError):  # already gone with its session
-                entity.undeclare()
-        self._entities = []
+                self._probe.undeclare()
+            self._probe = None
 
 
 class UdpFleet:
@@ -120,6 +147,18 @@ class UdpFleet:
     def send(self, index: int, payload: bytes) -> None:
         with contextlib.suppress(BlockingIOError, ConnectionRefusedError):  # lost, as UDP is
             self._sockets[index].send(payload)
+
+    def send_many(self, items: Sequence[tuple[int, bytes]]) -> None:
+        sockets = self._sockets
+        for index, payload in items:
+            try:
+                sockets[index].send(payload)
+            except (BlockingIOError, ConnectionRefusedError):
+                continue  # lost, as UDP is
+
+    def wait(self, timeout_s: float) -> None:
+        if timeout_s > 0.0:
+            self._poll.poll(timeout_s, 1)
 
     def drain(self) -> Iterator[tuple[int, bytes]]:
         for fd, _ in self._poll.poll(0):

@@ -1,7 +1,9 @@
 """A MAVLink link: a transport plus a codec, speaking domain messages.
 
 Frames that fail to decode are counted by reason and dropped; ``recv`` only ever returns a
-whole, decoded domain message, or raises :class:`TransportTimeout`. Every frame sent or
+whole, decoded domain message, or raises :class:`TransportTimeout`. The batch calls serve a
+loop that handles many vehicles per tick: ``recv_many`` waits once and decodes everything
+queued, ``send_many`` encodes and sends a tick's answers in one call. Every frame sent or
 received whole can be mirrored into a tlog.
 """
 
@@ -9,13 +11,16 @@ from __future__ import annotations
 
 import time
 from collections import Counter, deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from protocol.codec import Assembler, Codec, Incoming, split_frames
-from protocol.errors import DecodeError
+from protocol.errors import DecodeError, EncodeError
 from protocol.messages import Message
-from protocol.transport import Transport
+from protocol.transport import Transport, recv_many
+
+DEFAULT_BATCH = 1024
+"""``recv_many``'s default ``max_n``: transport payloads taken per call at most."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +53,49 @@ class MavlinkLink:
         if self._on_frame is not None:
             for frame in frames:
                 self._on_frame(frame)
+
+    def send_many(self, items: Sequence[tuple[Message, str | None, int]]) -> None:
+        """Send each ``(message, peer, target_system)``, in order, as :meth:`send` does.
+
+        A message that cannot be encoded does not hold back the others: every other one is
+        sent, then the first :class:`EncodeError` is raised. A transport error stops the batch
+        at once (the rest would fail alike)."""
+        encode, send, on_frame = self.codec.encode, self.transport.send, self._on_frame
+        failed: EncodeError | None = None
+        for message, peer, target_system in items:
+            try:
+                frames = encode(message, target_system=target_system)
+            except EncodeError as err:
+                failed = failed or err
+                continue
+            send(frames[0] if len(frames) == 1 else b"".join(frames), peer)
+            if on_frame is not None:
+                for frame in frames:
+                    on_frame(frame)
+        if failed is not None:
+            raise failed
+
+    def recv_many(self, timeout_s: float, max_n: int = DEFAULT_BATCH) -> list[Received]:
+        """Every whole message of what the transport has queued: one wait of up to
+        ``timeout_s`` for the first payload, then the others already queued (``max_n``
+        payloads at most), decoded and paired as :meth:`recv` does, rejections counted by
+        reason. ``[]`` when nothing came in time; it can also be ``[]`` sooner, when all that
+        came was rejected or half of a pair whose other half is still to come."""
+        out: list[Received] = []
+        take = self._take
+        while self._pending:  # what an earlier ``recv`` left of a payload
+            peer, frame = self._pending.popleft()
+            received = take(peer, frame)
+            if received is not None:
+                out.append(received)
+        wait = 0.0 if out else timeout_s
+        for datagram in recv_many(self.transport, wait, max_n):
+            frames = split_frames(datagram.payload)
+            for frame in frames:
+                received = take(datagram.peer, frame)
+                if received is not None:
+                    out.append(received)
+        return out
 
     def recv(self, timeout_s: float) -> Received:
         """The next whole domain message; undecodable frames are counted and skipped."""

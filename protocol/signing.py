@@ -15,6 +15,7 @@ checking the signature, so a forged frame could push a stream's timestamp forwar
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import os
@@ -61,10 +62,23 @@ class Signing:
         if not self.new_stream_window_s >= 0.0:
             raise ValueError("new_stream_window_s must be >= 0")
 
+    def signature(self, signed_part: bytes) -> bytes:
+        """:func:`signature_of` with this key: the 6-byte signature of ``signed_part``, from a
+        copy of a SHA-256 state that has already taken in the key."""
+        digest = _keyed_sha256(self.key).copy()
+        digest.update(signed_part)
+        return digest.digest()[:SIGNATURE_LEN]
+
     def timestamp_now(self) -> int:
         """The clock as a signing timestamp: 10 us units since 2015-01-01, clamped to 48 bits."""
         units = int((self.clock() - SIGNING_EPOCH_UNIX_S) * TIMESTAMP_UNITS_PER_S)
         return min(max(units, 0), _TIMESTAMP_MAX)
+
+
+@functools.lru_cache(maxsize=64)
+def _keyed_sha256(key: bytes) -> hashlib._Hash:
+    """SHA-256 that has taken in ``key``; never updated itself, only copied."""
+    return hashlib.sha256(key)
 
 
 def signature_of(key: bytes, signed_part: bytes) -> bytes:
@@ -72,11 +86,13 @@ def signature_of(key: bytes, signed_part: bytes) -> bytes:
     return hashlib.sha256(key + signed_part).digest()[:SIGNATURE_LEN]
 
 
+_BLOCK = struct.Struct("<BIH")  # link id, then the 48-bit timestamp as 32 + 16 bits
+
+
 def signature_block(frame: bytes) -> tuple[int, int]:
     """``(link_id, timestamp)`` of a signed frame's trailing signature block."""
-    block = frame[-SIGNATURE_BLOCK_LEN:]
-    low, high = struct.unpack("<IH", block[1:7])
-    return block[0], low | (high << 32)
+    link_id, low, high = _BLOCK.unpack_from(frame, len(frame) - SIGNATURE_BLOCK_LEN)
+    return link_id, low | (high << 32)
 
 
 class SignatureChecker:
@@ -95,7 +111,7 @@ class SignatureChecker:
         """Raise :class:`DecodeError` ``unsigned``, ``bad_signature`` or ``replay``."""
         if not signed:
             raise DecodeError("unsigned", f"from {system_id}/{component_id}")
-        expected = signature_of(self._signing.key, frame[:-SIGNATURE_LEN])
+        expected = self._signing.signature(frame[:-SIGNATURE_LEN])
         if not hmac.compare_digest(expected, frame[-SIGNATURE_LEN:]):
             raise DecodeError("bad_signature", f"from {system_id}/{component_id}")
         link_id, timestamp = signature_block(frame)

@@ -3,12 +3,18 @@
 A transport moves opaque frames (bytes) between named peers. A vehicle-side endpoint has one
 peer (its guidance); a service-side endpoint hears many vehicles, and each received
 :class:`Datagram` names the vehicle it came from so replies can be addressed to it.
+
+Every transport of this package also offers ``recv_many(timeout_s, max_n)``
+(:class:`BatchTransport`): one wait for the first frame, then whatever else is queued, without
+waiting again. :func:`recv_many` gives the same for a transport that has only ``recv`` (a
+wrapper such as :class:`~protocol.faults.FaultyTransport`).
 """
 
 from __future__ import annotations
 
-import queue
 import threading
+import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
@@ -45,40 +51,98 @@ class Transport(Protocol):
     ) -> None: ...
 
 
-class BoundedInbox:
-    """A bounded queue that drops the oldest frame when full and counts the drops.
+class BatchTransport(Transport, Protocol):
+    def recv_many(self, timeout_s: float, max_n: int) -> list[Datagram]:
+        """Wait up to ``timeout_s`` for the first frame, then take whatever else is queued
+        without waiting again, ``max_n`` at most; ``[]`` when nothing came in time."""
+        ...
 
-    Transport callbacks hand frames here and return at once: they never block. ``notify``,
-    when set, is called after each frame is queued (it too must only enqueue and return).
+
+def recv_many(transport: Transport, timeout_s: float, max_n: int) -> list[Datagram]:
+    """``transport.recv_many`` where it has one; else one ``recv(timeout_s)`` and then
+    ``recv(0.0)`` until it times out or ``max_n`` frames are taken."""
+    batch = getattr(transport, "recv_many", None)
+    if batch is not None:
+        return list(batch(timeout_s, max_n))
+    out: list[Datagram] = []
+    wait = timeout_s
+    while len(out) < max_n:
+        try:
+            out.append(transport.recv(wait))
+        except TransportTimeout:
+            break
+        wait = 0.0
+    return out
+
+
+class BoundedInbox:
+    """A bounded FIFO of frames that drops the oldest when full and counts the drops.
+
+    ``put`` never blocks and never waits for a reader: transport callbacks hand frames here
+    and return at once. Readers wait on a condition that ``put`` signals (no polling).
+    ``notify``, when set, is called after each frame is queued (it too must only enqueue and
+    return).
     """
 
     def __init__(self, capacity: int = 4096) -> None:
-        self._queue: queue.Queue[Datagram] = queue.Queue(maxsize=capacity)
-        self._lock = threading.Lock()
+        if capacity < 1:
+            raise ValueError("capacity must be >= 1")
+        self._items: deque[Datagram] = deque()
+        self._capacity = capacity
+        self._ready = threading.Condition(threading.Lock())
+        self._waiting = 0
         self.dropped = 0
         self.notify: Callable[[], None] | None = None
 
+    def __len__(self) -> int:
+        return len(self._items)
+
     def put(self, datagram: Datagram) -> None:
-        with self._lock:
-            while True:
-                try:
-                    self._queue.put_nowait(datagram)
-                    break
-                except queue.Full:
-                    try:
-                        self._queue.get_nowait()
-                        self.dropped += 1
-                    except queue.Empty:
-                        pass
+        with self._ready:
+            if len(self._items) >= self._capacity:
+                self._items.popleft()
+                self.dropped += 1
+            self._items.append(datagram)
+            if self._waiting:
+                self._ready.notify()
         notify = self.notify
         if notify is not None:
             notify()
 
     def get(self, timeout_s: float) -> Datagram:
+        """The oldest frame, waiting up to ``timeout_s``; else :class:`TransportTimeout`."""
+        with self._ready:
+            if not self._items and not self._wait(timeout_s):
+                raise TransportTimeout(f"no frame within {timeout_s} s")
+            return self._items.popleft()
+
+    def get_many(self, timeout_s: float, max_n: int) -> list[Datagram]:
+        """Up to ``max_n`` frames, oldest first, waiting up to ``timeout_s`` for the first."""
+        with self._ready:
+            if not self._items and not self._wait(timeout_s):
+                return []
+            items = self._items
+            if len(items) <= max_n:
+                out = list(items)
+                items.clear()
+                return out
+            return [items.popleft() for _ in range(max_n)]
+
+    def _wait(self, timeout_s: float) -> bool:
+        """With the lock held: wait until a frame is queued or ``timeout_s`` has passed."""
+        if timeout_s <= 0.0:
+            return False
+        deadline = time.monotonic() + timeout_s
+        self._waiting += 1
         try:
-            return self._queue.get(timeout=max(timeout_s, 0.0))
-        except queue.Empty:
-            raise TransportTimeout(f"no frame within {timeout_s} s") from None
+            while not self._items:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    return False
+                self._ready.wait(remaining)
+            return True
+        finally:
+            self._waiting -= 1
 
 
 class MemoryBus:
@@ -121,6 +185,12 @@ class MemoryTransport(Closing):
         if self._closed:
             raise TransportClosed(self.name)
         return self._inbox.get(timeout_s)
+
+    def recv_many(self, timeout_s: float, max_n: int) -> list[Datagram]:
+        """Wait up to ``timeout_s`` for the first frame, then take what else is queued."""
+        if self._closed:
+            raise TransportClosed(self.name)
+        return self._inbox.get_many(timeout_s, max_n)
 
     def set_notify(self, callback: Callable[[], None] | None) -> None:
         """Call ``callback`` whenever a frame is queued here (see :mod:`sim_vehicle.fleet`)."""

@@ -7,9 +7,10 @@ the endpoint ground tools (MAVProxy, MAVSDK) use.
 :class:`Datagram`'s ``peer`` is the source as ``"host:port"`` (``"[host]:port"`` for IPv6),
 which :meth:`UdpServiceTransport.send` takes back as the destination.
 
-The socket is non-blocking; ``recv`` waits with ``select`` up to its timeout and raises
-:class:`TransportTimeout`, and ``send`` never blocks (a full send buffer is a
-:class:`TransportError`). No background thread. Port 0 binds a free port:
+The socket is non-blocking; ``recv`` waits with ``poll`` up to its timeout and raises
+:class:`TransportTimeout`; ``recv_many`` waits the same way for the first datagram, then reads
+on until the socket would block (``max_n`` at most); ``send`` never blocks (a full send buffer
+is a :class:`TransportError`). No background thread. Port 0 binds a free port:
 :attr:`local_address` tells which.
 """
 
@@ -63,6 +64,8 @@ class _UdpEndpoint(Closing):
         except OSError as exc:
             self._sock.close()
             raise TransportError(f"cannot bind UDP {bind}: {exc}") from None
+        self._poll = select.poll()
+        self._poll.register(self._sock, select.POLLIN)
         self._closed = False
 
     @property
@@ -75,28 +78,57 @@ class _UdpEndpoint(Closing):
         """Next datagram; raises :class:`TransportTimeout` when none arrives in time."""
         deadline = time.monotonic() + max(timeout_s, 0.0)
         while True:
+            datagram = self._read()
+            if datagram is not None:
+                return datagram
+            if not self._wait(deadline):
+                raise TransportTimeout(f"no datagram within {timeout_s} s")
+
+    def recv_many(self, timeout_s: float, max_n: int) -> list[Datagram]:
+        """Wait up to ``timeout_s`` for the first datagram, then read on without waiting until
+        the socket has nothing more or ``max_n`` are taken; ``[]`` when none came in time."""
+        deadline = time.monotonic() + max(timeout_s, 0.0)
+        while True:
+            first = self._read()
+            if first is not None:
+                break
+            if not self._wait(deadline):
+                return []
+        out = [first]
+        while len(out) < max_n and (datagram := self._read()) is not None:
+            out.append(datagram)
+        return out
+
+    def _read(self) -> Datagram | None:
+        """One datagram if one is queued, else None; never blocks."""
+        while True:
             if self._closed:
                 raise TransportClosed("UDP endpoint closed")
             try:
                 data, source = self._sock.recvfrom(MAX_DATAGRAM)
-                return Datagram(format_peer(source), data)
             except (BlockingIOError, InterruptedError):
-                pass
+                return None
             except ConnectionRefusedError:  # ICMP from an earlier send; not ours to report
                 continue
             except OSError as exc:
                 if self._closed:
                     raise TransportClosed("UDP endpoint closed") from None
                 raise TransportError(f"UDP receive failed: {exc}") from None
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0:
-                raise TransportTimeout(f"no datagram within {timeout_s} s")
-            try:
-                select.select([self._sock], [], [], remaining)
-            except (OSError, ValueError):  # closed under us
-                if self._closed:
-                    raise TransportClosed("UDP endpoint closed") from None
-                raise
+            return Datagram(format_peer(source), data)
+
+    def _wait(self, deadline: float) -> bool:
+        """Wait until the socket is readable or ``deadline`` (monotonic) has passed; False
+        once it has passed."""
+        remaining = deadline - time.monotonic()
+        if remaining <= 0.0:
+            return False
+        try:
+            self._poll.poll(remaining * 1000.0)
+        except (OSError, ValueError):  # closed under us
+            if self._closed:
+                raise TransportClosed("UDP endpoint closed") from None
+            raise
+        return True
 
     def _send_to(self, payload: bytes, address: Address) -> None:
         if self._closed:

@@ -1,26 +1,48 @@
 """zenoh transport: one payload of whole MAVLink frames per sample, on
 ``pdg/<vehicle>/mavlink/{out,in}`` (docs/sitl.md, Wire contract).
 
-:class:`ZenohVehicleTransport` publishes on ``pdg/<name>/mavlink/out`` and hears
+:class:`ZenohVehicleTransport` puts on ``pdg/<name>/mavlink/out`` and hears
 ``pdg/<name>/mavlink/in``. :class:`ZenohServiceTransport` hears every vehicle
 (``pdg/*/mavlink/out`` by default, or a narrower key expression to split vehicles between
 service processes); each :class:`Datagram`'s ``peer`` is the vehicle name from the key, and
-``send(frame, peer)`` publishes to ``pdg/<peer>/mavlink/in``.
+``send(frame, peer)`` puts on ``pdg/<peer>/mavlink/in``. :class:`ZenohFleetInbox` is the one
+subscriber of a process that flies many vehicles.
+
+Sending. Every endpoint sends with ``session.put`` on the key (congestion control ``BLOCK``:
+a put waits rather than drops when zenoh's queue is full; no ``express``), and declares no
+publisher: in zenoh-python a declared publisher per vehicle costs a service about ten times
+what ``session.put`` costs at a thousand vehicles (``experiments/zenoh-fanout``), and even for
+one key a put costs no more than a publisher's (``experiments/zenoh-receive``, ``put_cost.py``).
+
+Receiving, without polling and without sleeping:
+
+* what hears many vehicles (the service, a fleet's inbox) reads a zenoh ring channel itself
+  (:class:`_ChannelReader`): it takes everything queued with ``try_recv`` on its own thread,
+  and only when it finds the channel empty does a helper thread, blocked in the channel's
+  ``recv``, wake it for the next sample. Under load no thread hands anything over and zenoh's
+  threads never take the GIL; a Python callback per sample, even one that only appends to a
+  deque, makes zenoh's receive thread take the GIL from the loop once per sample, and answers
+  then came back tens to hundreds of milliseconds late at a thousand vehicles
+  (``experiments/zenoh-receive``, README);
+* a vehicle's own endpoint, which hears one vehicle's few frames a second, takes them with a
+  direct callback (``indirect=False``) into a :class:`BoundedInbox` (a bounded deque and a
+  condition): one thread switch per frame, the shortest wake-up.
 
 Each endpoint opens its own session from a :class:`ZenohConfig` (or a ``zenoh.Config``), or
 shares one passed as ``session=``; it closes only what it opened (an own session, its
-subscriber, publishers and matching listeners). A vehicle's zenoh callbacks only copy the
-payload into a :class:`BoundedInbox` and return: they never block and never call zenoh. The
-service, which hears every vehicle, takes its samples from a zenoh ring channel on its own
-thread instead, so zenoh's threads never wait for the GIL (see :class:`ZenohServiceTransport`).
+subscriber and helper thread). ``wait_matched`` tells when the other side subscribes, with a
+publisher declared only for the wait.
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import json
 import threading
 import time
+import weakref
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,17 +56,14 @@ from protocol.errors import TransportClosed, TransportError, TransportTimeout
 from protocol.transport import BoundedInbox, Datagram, MemoryBus
 
 Mode = Literal["peer", "client", "router"]
-SERVICE_POLL_S = 0.0005
-"""How long the service's ``recv`` sleeps between looks at an empty ring channel [s]..."""
-SERVICE_IDLE_POLL_S = 0.002
-"""...and once nothing has come for ``SERVICE_IDLE_AFTER_S`` (an idle service then costs
-about 2 % of a core rather than 5 %)."""
-SERVICE_IDLE_AFTER_S = 0.05
 _MODES = ("peer", "client", "router")
 DEFAULT_EMBEDDED_PORT = 7448
 """The embedded default's loopback port (zenohd's own default is 7447)."""
 SERVICE_PEER = MemoryBus.SERVICE
 """``Datagram.peer`` of frames a vehicle endpoint receives: they come from the service."""
+CONGESTION_CONTROL = zenoh.CongestionControl.BLOCK
+"""Every put's: wait for room in zenoh's queue rather than drop (docs/lab/runtime.md)."""
+_KEY_CACHE_MAX = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -103,12 +122,13 @@ class ZenohConfig:
         return config
 
 
-def direct_callback(function: Callable[[zenoh.Sample], None]) -> zenoh.handlers.Callback:
+def direct_callback(function: Callable[[Any], None]) -> zenoh.handlers.Callback:
     """Run ``function`` on zenoh's own receive thread rather than a relay Python thread.
 
-    Our callbacks only copy the payload into a bounded inbox (they never block and never call
-    zenoh), which is what a direct callback requires. The default relay thread costs a GIL
-    hand-off per sample and, measured here, caps a service at about 500 states per second.
+    Our callbacks only copy the payload into a bounded inbox or set an event (they never block
+    and never call zenoh), which is what a direct callback requires. The default relay thread
+    costs a GIL hand-off per sample and, measured here, caps a service at about 500 states per
+    second.
     """
     return zenoh.handlers.Callback(function, indirect=False)
 
@@ -127,29 +147,211 @@ def _undeclare(entity: Any) -> None:
         entity.undeclare()
 
 
-class _MatchWatch:
-    """Tracks whether a publisher has matching subscribers; set from a zenoh callback."""
+def _put(session: zenoh.Session, key: str, payload: bytes, closed: bool) -> None:
+    try:
+        session.put(key, payload, congestion_control=CONGESTION_CONTROL)
+    except zenoh.ZError as exc:
+        if closed or session.is_closed():
+            raise TransportClosed("zenoh endpoint closed") from None
+        raise TransportError(f"zenoh put on {key} failed: {exc}") from None
 
-    def __init__(self, publisher: Any) -> None:
-        self.event = threading.Event()
-        self.listener = publisher.declare_matching_listener(direct_callback(self._on_status))
-        status: Any = publisher.matching_status  # a MatchingStatus object (the stub says bool)
-        if status.matching:
-            self.event.set()
 
-    def _on_status(self, status: Any) -> None:
+def wait_for_subscriber(session: zenoh.Session, key: str, timeout_s: float) -> bool:
+    """Whether a subscriber (here or remote) matches ``key`` within ``timeout_s``.
+
+    A put on ``key`` reaches whoever matches it once this is True. Sends declare no publisher,
+    so one is declared for the wait alone (with its matching listener) and undeclared after.
+    """
+    matched = threading.Event()
+
+    def on_status(status: Any) -> None:  # a zenoh thread: set an event and return
         if status.matching:
-            self.event.set()
-        else:
-            self.event.clear()
+            matched.set()
+
+    try:
+        publisher = session.declare_publisher(key)
+    except zenoh.ZError as exc:
+        raise TransportError(f"cannot declare a publisher on {key}: {exc}") from None
+    try:
+        listener = publisher.declare_matching_listener(direct_callback(on_status))
+        try:
+            status: Any = publisher.matching_status  # a MatchingStatus (the stub says bool)
+            return bool(status.matching) or matched.wait(max(timeout_s, 0.0))
+        finally:
+            _undeclare(listener)
+    finally:
+        _undeclare(publisher)
+
+
+# --- reading a ring channel without polling ---------------------------------------------------
+
+_live_readers: weakref.WeakSet[_ChannelReader] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_live_readers() -> None:
+    """A helper thread still blocked in zenoh at interpreter exit aborts the process: close the
+    readers that their owners left open."""
+    for reader in list(_live_readers):
+        reader.close()
+
+
+class _ChannelReader:
+    """A subscriber on ``key_expr`` read without polling and without a Python callback per
+    sample.
+
+    Samples wait in a zenoh ring channel of ``capacity`` (bounded: when it is full zenoh drops
+    the oldest, uncounted). :meth:`take` drains it with ``try_recv`` on the caller's thread.
+    Only when it finds it empty does it *arm* a helper thread blocked in the channel's ``recv``
+    (the GIL released), which takes the first sample that comes, hands it over, wakes the
+    caller and calls ``on_ready``. While armed only that thread reads the channel, so the
+    samples keep their order. Under load the caller always finds samples queued and nothing is
+    handed over; from idle, the first sample wakes the helper and the helper wakes the caller
+    (measured round trip: as a callback's, half of 0.5 ms polling's; ``experiments/
+    zenoh-receive``).
+    """
+
+    def __init__(self, session: zenoh.Session, key_expr: str, capacity: int) -> None:
+        self.key_expr = key_expr
+        try:
+            self._subscriber = session.declare_subscriber(
+                key_expr, zenoh.handlers.RingChannel(capacity)
+            )
+        except zenoh.ZError as exc:
+            raise TransportError(f"cannot subscribe {key_expr}: {exc}") from None
+        # Blocking in the handler, not in ``Subscriber.recv``: a thread blocked in the latter
+        # keeps the subscriber borrowed, and undeclaring it then fails ("Already borrowed").
+        self._channel: Any = self._subscriber.handler
+        self._lock = threading.Lock()
+        self._armed_changed = threading.Condition(self._lock)
+        self._armed = False
+        self._held: deque[zenoh.Sample] = deque()  # taken from the channel, not yet handed on
+        self._stopped = False  # closed, or the channel went away with the session
+        self.on_ready: Callable[[], None] | None = None
+        self._thread = threading.Thread(
+            target=self._wake_on_arrival, name=f"zenoh reader {key_expr}", daemon=True
+        )
+        self._thread.start()
+        _live_readers.add(self)
+
+    def take(self, timeout_s: float, max_n: int) -> list[zenoh.Sample]:
+        """Up to ``max_n`` samples in arrival order, waiting up to ``timeout_s`` for the first;
+        ``[]`` when none came in time."""
+        out: list[zenoh.Sample] = []
+        with self._lock:
+            if not self._armed:
+                self._drain(out, max_n)
+                if out:
+                    return out
+                self._arm()
+            if timeout_s > 0.0:
+                deadline = time.monotonic() + timeout_s
+                while self._armed and not self._stopped:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0.0:
+                        break
+                    self._armed_changed.wait(remaining)
+            if self._armed:
+                if self._stopped:
+                    raise TransportClosed(f"zenoh subscriber {self.key_expr} closed")
+                return out
+            self._drain(out, max_n)  # the handed-over sample first, then what came after it
+            if not out:  # the channel drained by someone else meanwhile
+                self._arm()
+            return out
+
+    def take_all(self) -> list[zenoh.Sample]:
+        """Everything queued, without waiting (the reader is armed afterwards)."""
+        out: list[zenoh.Sample] = []
+        with self._lock:
+            if not self._armed:
+                self._drain(out, 1 << 62)
+                self._arm()
+        return out
+
+    def wait(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` until a sample is queued, without taking it."""
+        with self._lock:
+            if self._held:
+                return True
+            if not self._armed:
+                self._drain(self._held, 1)  # a look: the sample waits in ``_held``
+                if self._held:
+                    return True
+                self._arm()
+            deadline = time.monotonic() + max(timeout_s, 0.0)
+            while self._armed and not self._stopped:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    return False
+                self._armed_changed.wait(remaining)
+            return not self._armed
+
+    def _drain(self, out: list[zenoh.Sample] | deque[zenoh.Sample], max_n: int) -> None:
+        """With the lock held and the helper disarmed: the held sample, then the channel's."""
+        held = self._held
+        while held and len(out) < max_n:
+            out.append(held.popleft())
+        try_recv = self._channel.try_recv
+        try:
+            while len(out) < max_n:
+                sample = try_recv()
+                if sample is None:
+                    return
+                out.append(sample)
+        except zenoh.ZError:  # the subscriber is gone (closed, or its session was)
+            self._stopped = True
+            if not out:
+                raise TransportClosed(f"zenoh subscriber {self.key_expr} closed") from None
+
+    def _arm(self) -> None:
+        if self._stopped:
+            raise TransportClosed(f"zenoh subscriber {self.key_expr} closed")
+        self._armed = True
+        self._armed_changed.notify_all()
+
+    def _wake_on_arrival(self) -> None:
+        """The helper thread: once armed, block in ``recv`` and hand the sample over."""
+        recv = self._channel.recv
+        while True:
+            with self._lock:
+                while not self._armed and not self._stopped:
+                    self._armed_changed.wait()
+                if self._stopped:
+                    return
+            try:
+                sample = recv()
+            except zenoh.ZError:  # undeclared, or the session closed
+                with self._lock:
+                    self._stopped = True
+                    self._armed_changed.notify_all()
+                return
+            with self._lock:
+                self._held.append(sample)
+                self._armed = False
+                self._armed_changed.notify_all()
+            on_ready = self.on_ready
+            if on_ready is not None:
+                with contextlib.suppress(Exception):  # the owner's; never end this thread
+                    on_ready()
+
+    def close(self) -> None:
+        """Undeclare the subscriber (which wakes the helper out of ``recv``) and join it."""
+        _live_readers.discard(self)
+        with self._lock:
+            self._stopped = True
+            self._armed_changed.notify_all()
+        _undeclare(self._subscriber)
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+
+
+# --- the endpoints ----------------------------------------------------------------------------
 
 
 class _ZenohEndpoint(Closing):
     def __init__(
-        self,
-        session_config: ZenohConfig | zenoh.Config | None,
-        session: zenoh.Session | None,
-        inbox_capacity: int,
+        self, session_config: ZenohConfig | zenoh.Config | None, session: zenoh.Session | None
     ) -> None:
         if session is not None and session_config is None:
             self._session, self._owns_session = session, False
@@ -157,56 +359,17 @@ class _ZenohEndpoint(Closing):
             self._session, self._owns_session = open_session(session_config), True
         else:
             raise ValueError("give exactly one of session_config and session")
-        self._inbox = BoundedInbox(inbox_capacity)
         self._lock = threading.Lock()
         self._closed = False
-        self._entities: list[Any] = []
-        self.callback_errors = 0
+        self._entities: list[Any] = []  # what close() undeclares or closes, last first
 
     @property
     def session(self) -> zenoh.Session:
         return self._session
 
-    @property
-    def dropped(self) -> int:
-        """Frames dropped because the inbox was full."""
-        return self._inbox.dropped
-
-    def recv(self, timeout_s: float) -> Datagram:
-        """Next frame; raises :class:`TransportTimeout` when none arrives in time."""
+    def _check_open(self) -> None:
         if self._closed:
             raise TransportClosed("zenoh endpoint closed")
-        return self._inbox.get(timeout_s)
-
-    def set_notify(self, callback: Callable[[], None] | None) -> None:
-        """Call ``callback`` (on zenoh's thread) whenever a frame is queued here."""
-        self._inbox.notify = callback
-
-    def _enqueue(self, peer: str, sample: zenoh.Sample) -> None:
-        """Runs on a zenoh thread: copy and enqueue, nothing else."""
-        try:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self._inbox.put(Datagram(peer, sample.payload.to_bytes()))
-        except Exception:  # never let anything escape into zenoh's thread
-            self.callback_errors += 1
-
-    def _declare_publisher(self, key: str) -> Any:
-        try:
-            publisher = self._session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK
-            )
-        except zenoh.ZError as exc:
-            raise TransportError(f"cannot declare publisher {key}: {exc}") from None
-        self._entities.append(publisher)
-        return publisher
-
-    def _put(self, publisher: Any, payload: bytes) -> None:
-        try:
-            publisher.put(payload)
-        except zenoh.ZError as exc:
-            if self._closed:
-                raise TransportClosed("zenoh endpoint closed") from None
-            raise TransportError(f"zenoh put failed: {exc}") from None
 
     def close(self) -> None:
         """Undeclare what this endpoint declared; close the session if this endpoint opened it."""
@@ -216,16 +379,21 @@ class _ZenohEndpoint(Closing):
             self._closed = True
             entities, self._entities = self._entities, []
         for entity in reversed(entities):
-            _undeclare(entity)
+            if isinstance(entity, _ChannelReader):
+                entity.close()
+            else:
+                _undeclare(entity)
         if self._owns_session:
             self._session.close()
 
 
 class ZenohVehicleTransport(_ZenohEndpoint):
-    """A vehicle's endpoint: publishes on ``pdg/<name>/mavlink/out``, hears ``.../in``.
+    """A vehicle's endpoint: puts on ``pdg/<name>/mavlink/out``, hears ``.../in``.
 
     Give ``session_config`` to open a session, or ``session=`` to share one (then it stays
-    open after :meth:`close`). Received datagrams have ``peer == "service"``.
+    open after :meth:`close`). Received datagrams have ``peer == "service"``. With
+    ``subscribe=False`` it hears only what :meth:`deliver` hands it (a
+    :class:`ZenohFleetInbox`'s frames).
     """
 
     def __init__(
@@ -238,21 +406,37 @@ class ZenohVehicleTransport(_ZenohEndpoint):
         subscribe: bool = True,
     ) -> None:
         self.vehicle_name = keys.check_vehicle_name(vehicle_name)
-        super().__init__(session_config, session, inbox_capacity)
-        try:
-            self._publisher = self._declare_publisher(keys.vehicle_out(vehicle_name))
-            self._watch = _MatchWatch(self._publisher)
-            self._entities.append(self._watch.listener)
-            if subscribe:
+        self._out_key = keys.vehicle_out(vehicle_name)
+        self._inbox = BoundedInbox(inbox_capacity)
+        self.callback_errors = 0
+        super().__init__(session_config, session)
+        if subscribe:
+            try:
                 self._entities.append(
                     self._session.declare_subscriber(
-                        keys.vehicle_in(vehicle_name),
-                        direct_callback(lambda s: self._enqueue(SERVICE_PEER, s)),
+                        keys.vehicle_in(vehicle_name), direct_callback(self._enqueue)
                     )
                 )
-        except BaseException:
-            self.close()
-            raise
+            except zenoh.ZError as exc:
+                self.close()
+                key = keys.vehicle_in(vehicle_name)
+                raise TransportError(f"cannot subscribe {key}: {exc}") from None
+            except BaseException:
+                self.close()
+                raise
+
+    @property
+    def dropped(self) -> int:
+        """Frames dropped because the inbox was full."""
+        return self._inbox.dropped
+
+    def _enqueue(self, sample: zenoh.Sample) -> None:
+        """Runs on a zenoh thread: copy and enqueue, nothing else."""
+        try:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._inbox.put(Datagram(SERVICE_PEER, sample.payload.to_bytes()))
+        except Exception:  # never let anything escape into zenoh's thread
+            self.callback_errors += 1
 
     def deliver(self, payload: bytes) -> None:
         """Queue a frame heard for this vehicle by someone else's subscriber
@@ -260,55 +444,82 @@ class ZenohVehicleTransport(_ZenohEndpoint):
         self._inbox.put(Datagram(SERVICE_PEER, payload))
 
     def send(self, payload: bytes, peer: str | None = None) -> None:
-        """Publish one frame on ``pdg/<name>/mavlink/out`` (``peer`` is ignored)."""
-        if self._closed:
-            raise TransportClosed("zenoh endpoint closed")
-        self._put(self._publisher, payload)
+        """Put one frame on ``pdg/<name>/mavlink/out`` (``peer`` is ignored)."""
+        self._check_open()
+        _put(self._session, self._out_key, payload, self._closed)
+
+    def recv(self, timeout_s: float) -> Datagram:
+        """Next frame; raises :class:`TransportTimeout` when none arrives in time."""
+        self._check_open()
+        return self._inbox.get(timeout_s)
+
+    def recv_many(self, timeout_s: float, max_n: int) -> list[Datagram]:
+        """Wait up to ``timeout_s`` for the first frame, then take what else is queued."""
+        self._check_open()
+        return self._inbox.get_many(timeout_s, max_n)
+
+    def set_notify(self, callback: Callable[[], None] | None) -> None:
+        """Call ``callback`` (on zenoh's thread, or the deliverer's) whenever a frame is queued
+        here."""
+        self._inbox.notify = callback
 
     def wait_matched(self, timeout_s: float, peer: str | None = None) -> None:
         """Wait until a subscriber (the service) hears this vehicle; else TransportTimeout."""
-        if not self._watch.event.wait(max(timeout_s, 0.0)):
-            raise TransportTimeout(f"no subscriber on {keys.vehicle_out(self.vehicle_name)}")
+        self._check_open()
+        if not wait_for_subscriber(self._session, self._out_key, timeout_s):
+            raise TransportTimeout(f"no subscriber on {self._out_key}")
 
 
 class ZenohFleetInbox(Closing):
-    """One subscriber on ``pdg/*/mavlink/in`` for every vehicle of a process, feeding a zenoh
-    ring channel that the fleet's own thread drains (:meth:`pump`) into each vehicle's
-    endpoint (made with ``subscribe=False``). Like the service's, it needs no Python callback:
-    zenoh's threads never wait for the GIL the fleet holds. Frames for vehicles not registered
-    here (another process's) are counted in ``foreign`` and dropped."""
+    """One subscriber on ``pdg/*/mavlink/in`` for every vehicle of a process, read as the
+    service reads its own (:class:`_ChannelReader`: no Python callback per sample, so zenoh's
+    threads never wait for the GIL that the fleet's thread holds), and handed to each
+    vehicle's endpoint (made with ``subscribe=False``) by :meth:`pump`. Frames for vehicles not
+    registered here (another process's) are counted in ``foreign`` and dropped.
+
+    Nothing polls: :meth:`set_notify` registers a callback run when a sample comes in after
+    :meth:`pump` (or :meth:`drain`) found nothing more, and :meth:`wait` blocks until then."""
 
     def __init__(self, session: zenoh.Session, capacity: int = 65536) -> None:
         self._vehicles: dict[str, ZenohVehicleTransport] = {}
+        self._names: dict[str, str] = {}  # key -> vehicle name, for keys heard before
         self.foreign = 0
-        try:
-            self._subscriber = session.declare_subscriber(
-                keys.ALL_VEHICLES_IN, zenoh.handlers.RingChannel(capacity)
-            )
-        except zenoh.ZError as exc:
-            raise TransportError(f"cannot subscribe {keys.ALL_VEHICLES_IN}: {exc}") from None
+        self._reader = _ChannelReader(session, keys.ALL_VEHICLES_IN, capacity)
 
     def register(self, transport: ZenohVehicleTransport) -> None:
         self._vehicles[transport.vehicle_name] = transport
 
+    def set_notify(self, callback: Callable[[], None] | None) -> None:
+        """Call ``callback`` (on a helper thread: it must only enqueue or set and return) when
+        a sample arrives after :meth:`pump`, :meth:`drain` or :meth:`discard` took the last."""
+        self._reader.on_ready = callback
+
+    def wait(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` until something is queued; whether it is."""
+        return self._reader.wait(timeout_s)
+
     def drain(self) -> Iterator[tuple[str, bytes]]:
         """Every payload queued so far, without waiting: (vehicle name, payload)."""
-        while (sample := self._subscriber.try_recv()) is not None:
+        names = self._names
+        for sample in self._reader.take_all():
             if sample.kind != zenoh.SampleKind.PUT:
                 continue
-            try:
-                name = keys.vehicle_of(str(sample.key_expr))
-            except ValueError:
-                self.foreign += 1
-                continue
+            key = str(sample.key_expr)
+            name = names.get(key)
+            if name is None:
+                try:
+                    name = keys.vehicle_of(key)
+                except ValueError:
+                    self.foreign += 1
+                    continue
+                if len(names) >= _KEY_CACHE_MAX:
+                    names.clear()
+                names[key] = name
             yield name, sample.payload.to_bytes()
 
     def discard(self) -> int:
         """Take what is queued without reading it; returns how many samples."""
-        count = 0
-        while self._subscriber.try_recv() is not None:
-            count += 1
-        return count
+        return len(self._reader.take_all())
 
     def pump(self) -> int:
         """Hand every frame queued so far to its vehicle; returns how many were handed on."""
@@ -323,21 +534,17 @@ class ZenohFleetInbox(Closing):
         return handed
 
     def close(self) -> None:
-        _undeclare(self._subscriber)
+        self._reader.close()
 
 
 class ZenohServiceTransport(_ZenohEndpoint):
     """The service's endpoint: hears ``key_expr`` (all vehicles by default), sends by name.
 
-    Publishers to ``pdg/<peer>/mavlink/in`` are declared on first use and cached. Give
-    ``session_config`` to open a session, or ``session=`` to share one.
-
-    Received samples wait in a zenoh ring channel of ``inbox_capacity`` (when full the oldest
-    is dropped, uncounted: ``dropped`` stays 0) that :meth:`recv` drains on the caller's
-    thread, sleeping ``SERVICE_POLL_S`` (idle: ``SERVICE_IDLE_POLL_S``) between looks while it
-    is empty. A Python callback per sample would make zenoh's receive threads take the GIL from
-    the service loop for every frame, and each ``put`` of the loop then waits on them: measured
-    with ``pdg lab capacity`` at 150 vehicles, that left 2 to 10 times as many states answered late.
+    Give ``session_config`` to open a session, or ``session=`` to share one. Received samples
+    wait in a zenoh ring channel of ``inbox_capacity`` (when full the oldest is dropped,
+    uncounted: ``dropped`` stays 0) that :meth:`recv` and :meth:`recv_many` drain on the
+    caller's thread, woken by a helper thread when it was empty (:class:`_ChannelReader`).
+    Sends are ``session.put`` on ``pdg/<peer>/mavlink/in``.
     """
 
     def __init__(
@@ -348,19 +555,15 @@ class ZenohServiceTransport(_ZenohEndpoint):
         session: zenoh.Session | None = None,
         inbox_capacity: int = 65536,
     ) -> None:
-        super().__init__(session_config, session, inbox_capacity)
+        super().__init__(session_config, session)
         self.key_expr = key_expr
-        self._publishers: dict[str, tuple[Any, _MatchWatch]] = {}
-        self._last_frame_s = 0.0  # monotonic time the last sample was taken
         self.foreign_keys = 0
+        self.dropped = 0
+        self._peers: dict[str, str] = {}  # key heard -> vehicle name
+        self._in_keys: dict[str, str] = {}  # vehicle name -> its input key
         try:
-            self._subscriber = self._session.declare_subscriber(
-                key_expr, zenoh.handlers.RingChannel(inbox_capacity)
-            )
-            self._entities.append(self._subscriber)
-        except zenoh.ZError as exc:
-            self.close()
-            raise TransportError(f"cannot subscribe {key_expr}: {exc}") from None
+            self._reader = _ChannelReader(self._session, key_expr, inbox_capacity)
+            self._entities.append(self._reader)
         except BaseException:
             self.close()
             raise
@@ -369,49 +572,62 @@ class ZenohServiceTransport(_ZenohEndpoint):
         """Next frame; raises :class:`TransportTimeout` when none arrives in time."""
         deadline = time.monotonic() + timeout_s
         while True:
-            if self._closed:
-                raise TransportClosed("zenoh endpoint closed")
-            sample = self._subscriber.try_recv()
-            if sample is None:
-                now = time.monotonic()
-                if now >= deadline:
-                    raise TransportTimeout(f"no frame within {timeout_s} s")
-                idle = now - self._last_frame_s > SERVICE_IDLE_AFTER_S
-                time.sleep(min(SERVICE_IDLE_POLL_S if idle else SERVICE_POLL_S, deadline - now))
+            self._check_open()
+            batch = self._datagrams(self._reader.take(deadline - time.monotonic(), 1))
+            if batch:
+                return batch[0]
+            if time.monotonic() >= deadline:
+                raise TransportTimeout(f"no frame within {timeout_s} s")
+
+    def recv_many(self, timeout_s: float, max_n: int) -> list[Datagram]:
+        """Wait up to ``timeout_s`` for the first frame, then take what else is queued
+        (``max_n`` samples at most); ``[]`` when nothing came in time."""
+        self._check_open()
+        return self._datagrams(self._reader.take(timeout_s, max_n))
+
+    def _datagrams(self, samples: list[zenoh.Sample]) -> list[Datagram]:
+        out = []
+        peers, put = self._peers, zenoh.SampleKind.PUT
+        for sample in samples:
+            if sample.kind != put:
                 continue
-            self._last_frame_s = time.monotonic()
-            if sample.kind == zenoh.SampleKind.PUT:
+            key = str(sample.key_expr)
+            peer = peers.get(key)
+            if peer is None:
                 try:
-                    peer = keys.vehicle_of(str(sample.key_expr))
+                    peer = keys.vehicle_of(key)
                 except ValueError:
                     self.foreign_keys += 1
                     continue
-                return Datagram(peer, sample.payload.to_bytes())
+                if len(peers) >= _KEY_CACHE_MAX:
+                    peers.clear()
+                peers[key] = peer
+            out.append(Datagram(peer, sample.payload.to_bytes()))
+        return out
 
     def set_notify(self, callback: Callable[[], None] | None) -> None:
-        raise NotImplementedError("the service endpoint is polled, it does not notify")
+        raise NotImplementedError("the service endpoint is read by its loop, it does not notify")
 
-    def _publisher_for(self, peer: str) -> tuple[Any, _MatchWatch]:
-        with self._lock:
-            if self._closed:
-                raise TransportClosed("zenoh endpoint closed")
-            entry = self._publishers.get(peer)
-            if entry is None:
-                publisher = self._declare_publisher(keys.vehicle_in(peer))
-                watch = _MatchWatch(publisher)
-                self._entities.append(watch.listener)
-                entry = self._publishers[peer] = (publisher, watch)
-            return entry
+    def _in_key(self, peer: str) -> str:
+        key = self._in_keys.get(peer)
+        if key is None:
+            key = keys.vehicle_in(peer)  # checks the name
+            if len(self._in_keys) >= _KEY_CACHE_MAX:
+                self._in_keys.clear()
+            self._in_keys[peer] = key
+        return key
 
     def send(self, payload: bytes, peer: str | None = None) -> None:
-        """Publish one frame on ``pdg/<peer>/mavlink/in``."""
+        """Put one frame on ``pdg/<peer>/mavlink/in``."""
         if peer is None:
             raise ValueError("the service endpoint must name the vehicle it sends to")
-        self._put(self._publisher_for(peer)[0], payload)
+        self._check_open()
+        _put(self._session, self._in_key(peer), payload, self._closed)
 
     def wait_matched(self, timeout_s: float, peer: str | None = None) -> None:
         """Wait until vehicle ``peer`` subscribes to its input; else TransportTimeout."""
         if peer is None:
             raise ValueError("name the vehicle to wait for")
-        if not self._publisher_for(peer)[1].event.wait(max(timeout_s, 0.0)):
+        self._check_open()
+        if not wait_for_subscriber(self._session, self._in_key(peer), timeout_s):
             raise TransportTimeout(f"vehicle {peer!r} is not subscribed")

@@ -1,52 +1,34 @@
-"""One vehicle's guidance session: its announced problem, its law and the law's state."""
+"""One vehicle's guidance session: its announcement, its state gate and the law group that
+flies it."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
-import numpy as np
-
-from protocol.messages import Announcement, Setpoint, SetpointKind, VehicleState
+from protocol.messages import Announcement, VehicleState
 from service.announcement import problem_of
-from service.guidance import GuidanceLaw
-from service.guidance.problem import GuidanceProblem, Observation, StepInfo
+from service.guidance.problem import GuidanceProblem
 from service.input_checks import StateGate
+from service.law_group import LawGroup
 
 
 @dataclass
 class Session:
-    """Guides one vehicle. ``on_state`` never raises: failures become rejection reasons."""
+    """Admits one vehicle's states to its law group; ``admit`` never raises."""
 
     name: str
     law_name: str
-    law: GuidanceLaw
+    group: LawGroup
     announcement: Announcement
     gate: StateGate = field(init=False)
     problem: GuidanceProblem = field(init=False)
-    law_state: Any = None
-    setpoints_sent: int = 0
-    last_info: StepInfo | None = None
 
     def __post_init__(self) -> None:
         self.gate = StateGate(self.announcement)
         self.problem = problem_of(self.announcement)
+        self.group.admit(self.name, self.problem)
 
-    def on_state(self, state: VehicleState) -> tuple[Setpoint | None, str | None]:
-        """A setpoint answering ``state``, or None and the reason it was rejected."""
-        reason = self.gate.check(state)
-        if reason is not None:
-            return None, reason
-        obs = Observation(state.time_s, state.r_m, state.v_m_s, state.mass_kg)
-        try:
-            if self.law_state is None:
-                self.law_state = self.law.reset(self.problem, obs)
-            law_state, force, info = self.law.step(self.law_state, obs, self.problem)
-            force = np.asarray(force, dtype=float)
-            if force.shape != (2,) or not np.all(np.isfinite(force)):
-                raise ValueError(f"law returned {force!r}")
-        except Exception:  # a law fault must never take the service down
-            return None, "law_error"
-        self.law_state, self.last_info = law_state, info
-        self.setpoints_sent += 1
-        return Setpoint(state.time_s, force, SetpointKind.FORCE), None
+    def admit(self, state: VehicleState) -> str | None:
+        """None when ``state`` may go to the law, else the reason it is rejected. An admitted
+        state's stamp is spent even if the law then fails on it."""
+        return self.gate.check(state)

@@ -331,7 +331,9 @@ def fly_runs(
             watcher = threading.Thread(target=watch, args=(runtimes,), daemon=True)
             watcher.start()
         if can_fly_together(runtimes):
-            fly_fleet(runtimes, stop, pump=None if inbox is None else inbox.pump)
+            pump = None if inbox is None else inbox.pump
+            wakes = getattr(inbox, "set_notify", None)  # an inbox that can wake the fleet
+            fly_fleet(runtimes, stop, pump=pump, pump_wakes=wakes)
         else:
             threads = [threading.Thread(target=r.run, args=(stop,), daemon=True) for r in runtimes]
             for t in threads:

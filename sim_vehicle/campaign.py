@@ -2,31 +2,50 @@
 
 Draw ``i`` of seed ``s`` takes its dispersion (:mod:`sim_vehicle.dispersion`) from
 ``default_rng([s, i])`` and its flight's disturbance noise from ``default_rng([s, i, 1])``, so
-a draw's record does not depend on the worker count or the chunking. Draws are flown in chunks
-across a :class:`~concurrent.futures.ProcessPoolExecutor` (spawned workers; each builds the law
-by name once per chunk and compiles each fuel-optimal SOCP size once per process).
+a draw's record does not depend on the worker count, the batching or the chunking.
 
-Unless disabled, each draw's fuel-optimal reference (:mod:`sim_vehicle.reference`, disturbance
-off) is solved for its dispersed vehicle, coarse first and finely only where needed (see
-:func:`solve_draw_reference`). A draw whose reference is not solved (status outside
-``fuel_optimal.SOLVED``, almost always ``infeasible``: no admissible descent exists) is recorded
-with ``feasible: false`` and left out of the law's statistics; it is not a failure of the law.
-Without the reference ``feasible`` is null and every draw counts.
+Two kinds of work make a campaign, spread over a :class:`~concurrent.futures.ProcessPoolExecutor`
+(spawned workers) or flown in this process with one worker:
+
+* flights: the draws are flown in batches, every draw of a batch at once
+  (:func:`sim_vehicle.batch_flight.fly_many`: the law's ``step_many`` against
+  ``propagate_many``), each row bit for bit the scalar closed loop
+  (:func:`sim_vehicle.closed_loop.fly`) of that draw alone. A law without the batch interface
+  is flown draw by draw. A record's ``wall_s`` is its batch's wall time over its draw count.
+  With ``sitl`` the flights go instead through a real ``pdg service`` process and a SITL fleet
+  over signed zenoh (:mod:`sim_vehicle.sitl_campaign`), and the in-process batch is flown
+  beside them to check that every draw's outcome is the same.
+* references: unless disabled, each draw's fuel-optimal reference (:mod:`sim_vehicle.reference`,
+  disturbance off) is solved for its dispersed vehicle, coarse first and finely only where
+  needed (:func:`~sim_vehicle.reference.solve_draw_reference`), in chunks across the workers
+  (each compiles each SOCP size once). With a cache folder, a reference already solved for the
+  same vehicle, mission, initial state and solver is read from it instead
+  (:mod:`sim_vehicle.reference_cache`); the records are the same either way, and a record's
+  ``reference_wall_s`` is what its solve took when it was made.
+
+A draw whose reference is not solved (status outside ``fuel_optimal.SOLVED``, almost always
+``infeasible``: no admissible descent exists) is recorded with ``feasible: false`` and left out
+of the law's statistics; it is not a failure of the law. Without the reference ``feasible`` is
+null and every draw counts.
 
 The reference's verdict and fuel are those of a discretised problem (see
-:data:`REFERENCE_NODES`): accurate to ~0.05 % for the bulk of draws, but near the edge of
-feasibility even the 500-node solve can sit a few percent above the continuous optimum.
+:data:`~sim_vehicle.reference.REFERENCE_NODES`): accurate to ~0.05 % for the bulk of draws,
+but near the edge of feasibility even the 500-node solve can sit a few percent above the
+continuous optimum.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import sys
+import tempfile
+import threading
 import time
 from collections import Counter
-from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
@@ -35,34 +54,59 @@ from typing import Any, TextIO
 import numpy as np
 
 from pdg_errors import ConfigError
-from service.guidance import DEFAULT_LAW, LAWS, GuidanceLaw, make_law
-from service.guidance.fuel_optimal import FuelOptimalResult, FuelOptimalSocp
+from service import announcement as service_announcement
+from service.guidance import DEFAULT_LAW, LAWS, make_law
+from service.guidance.fuel_optimal import SOLVED
+from sim_vehicle import announcement as vehicle_announcement
+from sim_vehicle import reference as reference_module
+from sim_vehicle.batch_flight import fly_many, supports_batches
 from sim_vehicle.closed_loop import fly
-from sim_vehicle.dispersion import Dispersion, dispersion_rng, draw, flight_rng
+from sim_vehicle.dispersion import Dispersion, Draw, dispersion_rng, draw, flight_rng
 from sim_vehicle.records import Record
-from sim_vehicle.reference import fuel_ratio, solve_reference
-from sim_vehicle.scenario import InitialState, Scenario, load_scenario
+from sim_vehicle.reference import (
+    REFERENCE_NODES,
+    REFINE_NODES,
+    REFINE_TOLERANCE,
+    draw_reference_settings,
+    fuel_ratio,
+    solve_draw_reference,
+)
+from sim_vehicle.reference_cache import (
+    CachedReference,
+    ReferenceCache,
+    reference_key,
+    solver_fingerprint,
+)
+from sim_vehicle.scenario import Scenario, load_scenario
 from sim_vehicle.terminal_output import progress_bar, table_stream, write_json
 
-REFERENCE_NODES = 50
-"""SOCP intervals (1 s each) of the first reference solve; it is checked at twice as many.
+__all__ = [
+    "REFERENCE_NODES",
+    "REFINE_NODES",
+    "REFINE_TOLERANCE",
+    "CampaignConfig",
+    "CampaignRun",
+    "fly_campaign",
+    "run",
+    "run_campaign",
+    "solve_draw_reference",
+    "summarise",
+    "wilson_interval",
+]
 
-Away from the edge of feasibility the discretised optimum converges fast: on 33 such dispersed
-draws the fuel at 50 nodes was within 0.05 % of 500 nodes (100 nodes: 0.017 %), ~0.03 s per
-solve against ~0.3 s. Near the edge (the optimum rides the glide-slope cone, ~2 % of default
-draws) it converges only like 1/N: 50 nodes was up to 25 % high and 100 nodes 10 %, and some
-draws infeasible at 50-250 nodes are feasible at 500.
-"""
-REFINE_NODES = 500
-"""Where the coarse solves disagree or fail, the reference is solved again at this many."""
-REFINE_TOLERANCE = 1e-3
-"""Relative fuel change from N to 2N nodes above which the reference is refined."""
-
-MAX_CHUNK = 25
-"""Draws per task at most; smaller when there are few draws per worker."""
+MAX_FLIGHT_BATCH = 512
+"""Draws flown together in one batch at most (a batch holds every state it flew: ~20 kB a
+draw)."""
+REFERENCE_CHUNK = 8
+"""Draws per reference task: small, so that the few slow fine-grid solves spread evenly."""
+SITL_WAVE = 200
+"""Vehicles a SITL campaign flies at once by default (MAVLink system ids 1..249 are free)."""
 
 TAIL_STATS = ("miss_m", "touchdown_speed_m_s", "fuel_ratio")
 """Reported as p50, p95, p99 and max."""
+
+WALL_FIELDS = ("wall_s", "reference_wall_s")
+"""The record fields that are wall times: they differ from run to run, nothing else does."""
 
 
 @dataclass(frozen=True)
@@ -80,6 +124,17 @@ class CampaignConfig:
     scenario_path: Path | None = None
     dispersion: Dispersion = field(default_factory=Dispersion)
     quiet: bool = False
+    cache_dir: Path | None = None
+    """Reference cache folder (:mod:`sim_vehicle.reference_cache`); None: no cache."""
+    batched: bool = True
+    """Fly the draws of a batch together (``step_many``); False: one by one (``fly``)."""
+    sitl: bool = False
+    """Fly the draws through a ``pdg service`` process and a SITL fleet over zenoh."""
+    sitl_dir: Path | None = None
+    """Where the SITL run's service config, log, stats and signing key go; None: a temporary
+    folder, removed afterwards."""
+    sitl_wave: int = SITL_WAVE
+    """SITL vehicles flown at once."""
 
     def __post_init__(self) -> None:
         if self.law not in LAWS:
@@ -94,79 +149,108 @@ class CampaignConfig:
             raise ConfigError("reference_nodes", f"must be >= 2, got {self.reference_nodes}")
         if self.refine_nodes <= 2 * self.reference_nodes:
             raise ConfigError("refine_nodes", "must be more than twice reference_nodes")
+        if not 1 <= self.sitl_wave <= 249:
+            raise ConfigError("sitl_wave", f"must be in 1..249, got {self.sitl_wave}")
+
+
+# --- the two kinds of task --------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
-class Chunk:
-    """One task for a worker: everything it needs, picklable."""
+class FlightTask:
+    """Fly the draws ``indices`` (picklable: a worker's whole input)."""
 
     law: str
     seed: int
     indices: tuple[int, ...]
     scenario: Scenario
     dispersion: Dispersion
-    reference_nodes: int | None
-    """None: no reference."""
+    batched: bool = True
+
+
+@dataclass(frozen=True)
+class FlightPart:
+    """What a record takes from a draw's flight."""
+
+    index: int
+    outcome: dict[str, Any]
+    wall_s: float
+
+
+@dataclass(frozen=True)
+class ReferenceTask:
+    """Solve the references of the draws ``indices``."""
+
+    seed: int
+    indices: tuple[int, ...]
+    scenario: Scenario
+    dispersion: Dispersion
+    nodes: int
     refine_nodes: int
 
 
-_SOCPS: dict[int, FuelOptimalSocp] = {}
+def draw_of(task: FlightTask | ReferenceTask, index: int) -> Draw:
+    return draw(task.dispersion, task.scenario, dispersion_rng(task.seed, index))
 
 
-def _socp(nodes: int) -> FuelOptimalSocp:
-    """This process's compiled SOCP for ``nodes`` (a memo: compiling costs ~1 s, solving none)."""
-    socp = _SOCPS.get(nodes)
-    if socp is None:
-        socp = _SOCPS[nodes] = FuelOptimalSocp(nodes)
-    return socp
+def fly_task(task: FlightTask) -> list[FlightPart]:
+    """Worker entry point: fly the task's draws, together when the law allows."""
+    law = make_law(task.law)
+    draws = [draw_of(task, i) for i in task.indices]
+    mission = task.scenario.mission
+    if task.batched and supports_batches(law):
+        start = time.perf_counter()
+        flown = fly_many(
+            law,
+            [d.vehicle for d in draws],
+            mission,
+            [d.disturbance for d in draws],
+            [d.initial for d in draws],
+            [flight_rng(task.seed, i) for i in task.indices],
+        )
+        wall = (time.perf_counter() - start) / len(draws)
+        return [
+            FlightPart(i, f.outcome.as_dict(), wall)
+            for i, f in zip(task.indices, flown, strict=True)
+        ]
+    parts = []
+    for i, d in zip(task.indices, draws, strict=True):
+        result = fly(law, d.vehicle, mission, d.disturbance, d.initial, flight_rng(task.seed, i))
+        parts.append(FlightPart(i, result.outcome.as_dict(), result.wall_s))
+    return parts
 
 
-def solve_draw_reference(
-    scenario: Scenario, initial: InitialState, nodes: int, refine_nodes: int
-) -> FuelOptimalResult:
-    """The fuel-optimal reference of one draw, fine only where a coarse grid is not enough.
-
-    Solve at ``nodes`` and ``2 nodes``; when both are solved and agree on the fuel to
-    :data:`REFINE_TOLERANCE`, return the finer. Otherwise (either unsolved, or they disagree:
-    a draw near the edge of feasibility) solve at ``refine_nodes`` and return that, so an
-    infeasible verdict always comes from the fine grid.
-    """
-
-    def solve(n: int) -> FuelOptimalResult:
-        return solve_reference(scenario, initial, nodes=n, socp=_socp(n))
-
-    coarse = solve(nodes)
-    if coarse.solved:
-        check = solve(2 * nodes)
-        if check.solved and abs(coarse.fuel_kg - check.fuel_kg) <= REFINE_TOLERANCE * abs(
-            check.fuel_kg
-        ):
-            return check
-    return solve(refine_nodes)
+def solve_task(task: ReferenceTask) -> list[tuple[int, CachedReference]]:
+    """Worker entry point: each draw's reference, as the record keeps it."""
+    out = []
+    for i in task.indices:
+        d = draw_of(task, i)
+        start = time.perf_counter()
+        ref = solve_draw_reference(
+            replace(task.scenario, vehicle=d.vehicle), d.initial, task.nodes, task.refine_nodes
+        )
+        wall = time.perf_counter() - start
+        out.append((i, CachedReference(ref.status, float(ref.fuel_kg), ref.nodes, wall)))
+    return out
 
 
-def fly_draw(
-    law_name: str,
-    law: GuidanceLaw,
-    scenario: Scenario,
-    spec: Dispersion,
+def make_record(
+    law: str,
     seed: int,
     index: int,
-    reference_nodes: int | None,
-    refine_nodes: int = REFINE_NODES,
+    d: Draw,
+    flight: FlightPart,
+    reference: CachedReference | None,
+    refine_nodes: int,
 ) -> Record:
-    """Draw ``index``, fly it, and (unless ``reference_nodes`` is None) solve its reference."""
-    d = draw(spec, scenario, dispersion_rng(seed, index))
-    result = fly(
-        law, d.vehicle, scenario.mission, d.disturbance, d.initial, flight_rng(seed, index)
-    )
+    """Draw ``index``'s record: its dispersion, its flight's outcome and its reference."""
     record: Record = {
         "draw": index,
-        "law": law_name,
+        "law": law,
         "seed": seed,
         **d.parameters(),
-        **result.outcome.as_dict(),
-        "wall_s": result.wall_s,
+        **flight.outcome,
+        "wall_s": flight.wall_s,
         "feasible": None,
         "reference_status": None,
         "reference_fuel_kg": None,
@@ -175,82 +259,278 @@ def fly_draw(
         "reference_refined": None,
         "reference_wall_s": None,
     }
-    if reference_nodes is not None:
-        start = time.perf_counter()
-        ref = solve_draw_reference(
-            replace(scenario, vehicle=d.vehicle), d.initial, reference_nodes, refine_nodes
-        )
-        record["reference_wall_s"] = time.perf_counter() - start
-        record["reference_nodes"] = ref.nodes
-        record["reference_refined"] = ref.nodes == refine_nodes
-        record["reference_status"] = ref.status
-        record["feasible"] = ref.solved
-        ratio = fuel_ratio(result.outcome.fuel_kg, ref.fuel_kg if ref.solved else None)
+    if reference is not None:
+        solved = reference.status in SOLVED
+        record["reference_wall_s"] = reference.wall_s
+        record["reference_nodes"] = reference.nodes
+        record["reference_refined"] = reference.nodes == refine_nodes
+        record["reference_status"] = reference.status
+        record["feasible"] = solved
+        ratio = fuel_ratio(flight.outcome["fuel_kg"], reference.fuel_kg if solved else None)
         if ratio is not None:
-            record["reference_fuel_kg"] = float(ref.fuel_kg)
+            record["reference_fuel_kg"] = float(reference.fuel_kg)
             record["fuel_ratio"] = ratio
     return record
 
 
-def fly_chunk(chunk: Chunk) -> list[Record]:
-    """Worker entry point: build the law once, fly the chunk's draws."""
-    law = make_law(chunk.law)
-    return [
-        fly_draw(
-            chunk.law,
-            law,
-            chunk.scenario,
-            chunk.dispersion,
-            chunk.seed,
-            i,
-            chunk.reference_nodes,
-            chunk.refine_nodes,
-        )
-        for i in chunk.indices
-    ]
+# --- planning and running ---------------------------------------------------------------------
 
 
-def chunks_of(config: CampaignConfig, scenario: Scenario, workers: int) -> list[Chunk]:
-    """Split the draws into contiguous chunks, about four per worker, at most MAX_CHUNK each."""
-    size = max(1, min(MAX_CHUNK, math.ceil(config.draws / (4 * workers))))
-    nodes = config.reference_nodes if config.reference else None
+def flight_tasks(config: CampaignConfig, scenario: Scenario, workers: int) -> list[FlightTask]:
+    """The draws in contiguous batches: at least one per worker, at most MAX_FLIGHT_BATCH each."""
+    count = max(workers, math.ceil(config.draws / MAX_FLIGHT_BATCH))
+    size = max(1, math.ceil(config.draws / count))
     return [
-        Chunk(
+        FlightTask(
             config.law,
             config.seed,
             tuple(range(start, min(start + size, config.draws))),
             scenario,
             config.dispersion,
-            nodes,
-            config.refine_nodes,
+            config.batched,
         )
         for start in range(0, config.draws, size)
     ]
+
+
+def reference_tasks(
+    config: CampaignConfig, scenario: Scenario, indices: Sequence[int]
+) -> list[ReferenceTask]:
+    return [
+        ReferenceTask(
+            config.seed,
+            tuple(indices[k : k + REFERENCE_CHUNK]),
+            scenario,
+            config.dispersion,
+            config.reference_nodes,
+            config.refine_nodes,
+        )
+        for k in range(0, len(indices), REFERENCE_CHUNK)
+    ]
+
+
+@dataclass
+class CampaignRun:
+    """A campaign's records, and how they were made."""
+
+    records: list[Record]
+    workers: int
+    cache: dict[str, Any] | None = None
+    """The reference cache's folder, hits and misses; None without a cache."""
+    flight_wall_s: float = 0.0
+    """Wall seconds from the start until the last flight ended."""
+    sitl: dict[str, Any] | None = None
+    """The SITL run's figures (:mod:`sim_vehicle.sitl_campaign`); None in-process."""
+
+
+class _Progress:
+    """One bar tick per draw once all its parts (flight, reference) are in; thread-safe."""
+
+    def __init__(self, bar: Any, draws: int, parts: int) -> None:
+        self._bar = bar
+        self._left = [parts] * draws
+        self._lock = threading.Lock()
+
+    def done(self, indices: Sequence[int]) -> None:
+        with self._lock:
+            ticks = 0
+            for i in indices:
+                self._left[i] -= 1
+                ticks += self._left[i] == 0
+            if ticks:
+                self._bar.update(ticks)
+
+
+def fly_campaign(
+    config: CampaignConfig, scenario: Scenario, progress: TextIO | None = None
+) -> CampaignRun:
+    """Fly every draw and solve its reference; the records sorted by draw index."""
+    start = time.perf_counter()
+    workers = config.workers or os.cpu_count() or 1
+    cache = ReferenceCache(config.cache_dir) if config.cache_dir and config.reference else None
+    draws = [
+        draw(config.dispersion, scenario, dispersion_rng(config.seed, i))
+        for i in range(config.draws)
+    ]
+    references: dict[int, CachedReference] = {}
+    keys: dict[int, str] = {}
+    if config.reference and cache is not None:
+        settings = draw_reference_settings(config.reference_nodes, config.refine_nodes)
+        fingerprint = solver_fingerprint(
+            reference_module, vehicle_announcement, service_announcement
+        )
+        for i, d in enumerate(draws):
+            keys[i] = reference_key(d.vehicle, scenario.mission, d.initial, settings, fingerprint)
+            hit = cache.get(keys[i])
+            if hit is not None:
+                references[i] = hit
+    unsolved = [i for i in range(config.draws) if config.reference and i not in references]
+    flights: dict[int, FlightPart] = {}
+    flight_end = [start]
+    sitl_result: dict[str, Any] | None = None
+    label = f"{config.law} seed {config.seed}" + (" sitl" if config.sitl else "")
+    with progress_bar(progress, config.draws, label, "draw") as bar:
+        tracker = _Progress(bar, config.draws, 2 if config.reference else 1)
+        tracker.done(sorted(references))
+
+        def took_flights(parts: list[FlightPart], counted: bool = False) -> None:
+            for part in parts:
+                flights[part.index] = part
+            flight_end[0] = time.perf_counter()
+            if not counted:  # else ticked one by one as they landed
+                tracker.done([p.index for p in parts])
+
+        def took_references(solved: list[tuple[int, CachedReference]]) -> None:
+            for i, ref in solved:
+                references[i] = ref
+                if cache is not None:
+                    cache.put(keys[i], ref)
+            tracker.done([i for i, _ in solved])
+
+        ftasks = flight_tasks(config, scenario, workers)
+        rtasks = reference_tasks(config, scenario, unsolved)
+        if config.sitl:
+            sitl_result = _fly_sitl_campaign(
+                config,
+                scenario,
+                draws,
+                workers,
+                ftasks,
+                rtasks,
+                took_flights,
+                took_references,
+                tracker.done,
+            )
+        elif workers == 1:
+            for ftask in ftasks:
+                took_flights(fly_task(ftask))
+            for rtask in rtasks:
+                took_references(solve_task(rtask))
+        else:
+            _in_pool(workers, ftasks, rtasks, took_flights, took_references, lambda: None)
+    records = [
+        make_record(
+            config.law,
+            config.seed,
+            i,
+            d,
+            flights[i],
+            references.get(i),
+            config.refine_nodes,
+        )
+        for i, d in enumerate(draws)
+    ]
+    return CampaignRun(
+        records,
+        workers,
+        None if cache is None else cache.counts(),
+        flight_end[0] - start,
+        sitl_result,
+    )
+
+
+def _in_pool(
+    workers: int,
+    ftasks: Sequence[FlightTask],
+    rtasks: Sequence[ReferenceTask],
+    took_flights: Callable[[list[FlightPart]], None],
+    took_references: Callable[[list[tuple[int, CachedReference]]], None],
+    meanwhile: Callable[[], None],
+) -> None:
+    """Run the tasks on ``workers`` spawned processes, flights first (the big ones), while this
+    thread runs ``meanwhile``; each result is taken in as it comes (on the pool's thread)."""
+    # spawn, not fork: the parent may hold threads (zenoh, BLAS) that fork would not copy
+    context = get_context("spawn")
+    count = min(workers, len(ftasks) + len(rtasks))
+    futures: list[Future[Any]] = []
+    with ProcessPoolExecutor(max(count, 1), mp_context=context) as ex:
+        lock = threading.Lock()
+
+        def taking(take: Callable[[Any], None]) -> Callable[[Future[Any]], None]:
+            def done(future: Future[Any]) -> None:
+                if future.exception() is None:
+                    with lock:
+                        take(future.result())
+
+            return done
+
+        for ftask in ftasks:
+            future: Future[Any] = ex.submit(fly_task, ftask)
+            future.add_done_callback(taking(took_flights))
+            futures.append(future)
+        for rtask in rtasks:
+            future = ex.submit(solve_task, rtask)
+            future.add_done_callback(taking(took_references))
+            futures.append(future)
+        try:
+            meanwhile()
+            for future in futures:
+                future.result()  # raises a worker's exception here
+        except BaseException:
+            ex.shutdown(wait=True, cancel_futures=True)  # what has not started never will
+            raise
+
+
+def _fly_sitl_campaign(
+    config: CampaignConfig,
+    scenario: Scenario,
+    draws: Sequence[Draw],
+    workers: int,
+    ftasks: Sequence[FlightTask],
+    rtasks: Sequence[ReferenceTask],
+    took_flights: Callable[..., None],
+    took_references: Callable[[list[tuple[int, CachedReference]]], None],
+    tick: Callable[[list[int]], None],
+) -> dict[str, Any]:
+    """The SITL flights on this thread, while the pool solves the references and flies the
+    in-process batches to compare with; ``tick`` counts a draw's flight done as it lands."""
+    from sim_vehicle.sitl_campaign import SitlCampaign, SitlFlight, outcome_fields
+
+    in_process: dict[int, FlightPart] = {}
+
+    def keep_in_process(parts: list[FlightPart]) -> None:
+        for part in parts:
+            in_process[part.index] = part
+
+    sitl = SitlCampaign(config.law, config.seed, scenario, config.sitl_wave)
+
+    def took_sitl(flown: list[SitlFlight]) -> None:
+        took_flights(
+            [FlightPart(f.index, outcome_fields(f.summary.outcome), f.wall_s) for f in flown],
+            counted=True,
+        )
+
+    def fly_sitl() -> None:
+        with _sitl_dir(config.sitl_dir) as work_dir:
+            sitl.fly(list(enumerate(draws)), work_dir, took_sitl, lambda i: tick([i]))
+
+    if workers == 1:
+        for ftask in ftasks:
+            keep_in_process(fly_task(ftask))
+        for rtask in rtasks:
+            took_references(solve_task(rtask))
+        fly_sitl()
+    else:
+        _in_pool(workers, ftasks, rtasks, keep_in_process, took_references, fly_sitl)
+    return sitl.report(in_process)
+
+
+@contextlib.contextmanager
+def _sitl_dir(path: Path | None) -> Iterator[Path]:
+    """``path`` (created), or a temporary folder removed on leaving."""
+    if path is not None:
+        path.mkdir(parents=True, exist_ok=True)
+        yield path
+        return
+    with tempfile.TemporaryDirectory(prefix="pdg-campaign-sitl-") as tmp:
+        yield Path(tmp)
 
 
 def run_campaign(
     config: CampaignConfig, scenario: Scenario, progress: TextIO | None = None
 ) -> list[Record]:
     """Fly every draw; returns the records sorted by draw index."""
-    workers = config.workers or os.cpu_count() or 1
-    chunks = chunks_of(config, scenario, workers)
-    records: list[Record] = []
-    with progress_bar(progress, config.draws, f"{config.law} seed {config.seed}", "draw") as bar:
-        if workers == 1:
-            for chunk in chunks:
-                done = fly_chunk(chunk)
-                records += done
-                bar.update(len(done))
-        else:
-            # spawn, not fork: the parent may hold threads (zenoh, BLAS) that fork would not copy
-            context = get_context("spawn")
-            with ProcessPoolExecutor(min(workers, len(chunks)), mp_context=context) as ex:
-                futures = [ex.submit(fly_chunk, chunk) for chunk in chunks]
-                for future in as_completed(futures):
-                    done = future.result()
-                    records += done
-                    bar.update(len(done))
-    return sorted(records, key=lambda r: r["draw"])
+    return fly_campaign(config, scenario, progress).records
 
 
 def _percentiles(values: Sequence[float], which: Sequence[str]) -> dict[str, float | None]:
@@ -459,25 +739,27 @@ def _json_safe(value: Any) -> Any:
 
 
 def run(config: CampaignConfig) -> int:
-    """Run the campaign, print the summary, write JSON and plots. Returns the exit code."""
+    """Run the campaign, print the summary, write JSON and plots. Returns the exit code: 0, or
+    with ``sitl`` 1 when a SITL flight failed or differs from the in-process one."""
     scenario = load_scenario(config.scenario_path)
     table_out = table_stream(config.json_path)
     start = time.perf_counter()
-    records = run_campaign(config, scenario, None if config.quiet else sys.stderr)
+    done = fly_campaign(config, scenario, None if config.quiet else sys.stderr)
     wall = time.perf_counter() - start
+    records = done.records
     summary = summarise(records)
-    workers = config.workers or os.cpu_count() or 1
     summary.update(
         wall_s=wall,
-        workers=workers,
+        workers=done.workers,
+        flights="sitl" if config.sitl else ("batched" if config.batched else "one by one"),
+        flight_wall_s=done.flight_wall_s,
         reference_nodes=config.reference_nodes if config.reference else None,
         refine_nodes=config.refine_nodes if config.reference else None,
+        reference_cache=done.cache,
+        sitl=done.sitl,
     )
     print(format_summary(summary), file=table_out)
-    print(
-        f"wall {wall:.1f} s on {workers} workers ({wall / len(records):.3f} s per draw)",
-        file=table_out,
-    )
+    print(format_run(summary, len(records)), file=table_out)
     if config.json_path is not None:
         document = {
             "summary": summary,
@@ -487,4 +769,33 @@ def run(config: CampaignConfig) -> int:
         write_json(_json_safe(document), config.json_path)
     if config.plots_dir is not None:
         write_campaign_figures(records, config.plots_dir, config.law)
+    sitl = done.sitl
+    if sitl is not None and (sitl["differing"] or sitl["failed"]):
+        return 1
     return 0
+
+
+def format_run(summary: dict[str, Any], draws: int) -> str:
+    """How the campaign ran: wall time, flights, the reference cache, the SITL check."""
+    s = summary
+    lines = [
+        f"wall {s['wall_s']:.1f} s on {s['workers']} workers ({s['wall_s'] / draws:.3f} s per "
+        f"draw); flights {s['flights']}, the last done at {s['flight_wall_s']:.1f} s"
+    ]
+    cache = s.get("reference_cache")
+    if cache is not None:
+        lines.append(
+            f"references: {cache['hits']} from the cache, {cache['misses']} solved "
+            f"(cache {cache['dir']})"
+        )
+    sitl = s.get("sitl")
+    if sitl is not None:
+        lines.append(
+            f"sitl: {sitl['vehicles']} vehicles in {sitl['waves']} waves of up to "
+            f"{sitl['wave']} against one pdg service (signed zenoh, lockstep) in "
+            f"{sitl['wall_s']:.1f} s; identical to the in-process flight: "
+            f"{sitl['identical']}/{sitl['compared']} draws"
+            + (f", differing: {sitl['differing'][:20]}" if sitl["differing"] else "")
+            + (f", failed: {sitl['failed'][:20]}" if sitl["failed"] else "")
+        )
+    return "\n".join(lines)

@@ -4,6 +4,10 @@ For each IC the convexified SOCP (:mod:`service.guidance.fuel_optimal`) is solve
 disturbance off. Its thrust is then held per control sample and flown open loop through the
 truth dynamics (RK4, disturbance off) to check that it lands: the miss measures what the
 discretisation leaves out. An infeasible IC is a record with its status, not an error.
+
+A campaign's draws take their reference from :func:`solve_draw_reference` (a coarse grid,
+checked at twice as many nodes, refined only where needed), on compiled problems kept once per
+process (:func:`shared_socp`).
 """
 
 from __future__ import annotations
@@ -32,6 +36,66 @@ from sim_vehicle.outcome import Outcome, Trajectory, evaluate
 from sim_vehicle.records import Record
 from sim_vehicle.scenario import InitialState, Scenario, load_scenario
 from sim_vehicle.terminal_output import progress_bar, table_stream, write_json
+
+REFERENCE_NODES = 50
+"""SOCP intervals (1 s each) of a campaign draw's first reference solve; it is checked at twice
+as many.
+
+Away from the edge of feasibility the discretised optimum converges fast: on 33 such dispersed
+draws the fuel at 50 nodes was within 0.05 % of 500 nodes (100 nodes: 0.017 %), ~0.03 s per
+solve against ~0.3 s. Near the edge (the optimum rides the glide-slope cone, ~2 % of default
+draws) it converges only like 1/N: 50 nodes was up to 25 % high and 100 nodes 10 %, and some
+draws infeasible at 50-250 nodes are feasible at 500.
+"""
+REFINE_NODES = 500
+"""Where the coarse solves disagree or fail, the reference is solved again at this many."""
+REFINE_TOLERANCE = 1e-3
+"""Relative fuel change from N to 2N nodes above which the reference is refined."""
+
+_SOCPS: dict[int, FuelOptimalSocp] = {}
+
+
+def shared_socp(nodes: int) -> FuelOptimalSocp:
+    """This process's compiled SOCP for ``nodes`` (a memo: compiling costs ~1 s, solving none)."""
+    socp = _SOCPS.get(nodes)
+    if socp is None:
+        socp = _SOCPS[nodes] = FuelOptimalSocp(nodes)
+    return socp
+
+
+def solve_draw_reference(
+    scenario: Scenario, initial: InitialState, nodes: int, refine_nodes: int
+) -> FuelOptimalResult:
+    """The fuel-optimal reference of one draw, fine only where a coarse grid is not enough.
+
+    Solve at ``nodes`` and ``2 nodes``; when both are solved and agree on the fuel to
+    :data:`REFINE_TOLERANCE`, return the finer. Otherwise (either unsolved, or they disagree:
+    a draw near the edge of feasibility) solve at ``refine_nodes`` and return that, so an
+    infeasible verdict always comes from the fine grid.
+    """
+
+    def solve(n: int) -> FuelOptimalResult:
+        return solve_reference(scenario, initial, nodes=n, socp=shared_socp(n))
+
+    coarse = solve(nodes)
+    if coarse.solved:
+        check = solve(2 * nodes)
+        if check.solved and abs(coarse.fuel_kg - check.fuel_kg) <= REFINE_TOLERANCE * abs(
+            check.fuel_kg
+        ):
+            return check
+    return solve(refine_nodes)
+
+
+def draw_reference_settings(nodes: int, refine_nodes: int) -> dict[str, Any]:
+    """Every setting :func:`solve_draw_reference` solves under (a reference cache's key)."""
+    return {
+        "nodes": nodes,
+        "check_nodes": 2 * nodes,
+        "refine_nodes": refine_nodes,
+        "refine_tolerance": REFINE_TOLERANCE,
+        "iterations": DEFAULT_ITERATIONS,
+    }
 
 
 @dataclass(frozen=True)

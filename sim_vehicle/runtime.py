@@ -8,7 +8,10 @@ fallback law (ZEM/ZEV behind the glide-slope filter); both transitions are logge
 STATUSTEXT.
 
 The runtime is event driven (``start``, ``on_message``, ``on_timer``, ``next_deadline``), so
-one thread can fly a whole fleet (:mod:`sim_vehicle.fleet`); ``run`` is the loop for one.
+one thread can fly a whole fleet (:mod:`sim_vehicle.fleet`); ``run`` is the loop for one. A
+fleet can also take over the physics (:meth:`VehicleRuntime.defer_steps`): the runtime then
+hands each sample it would fly to the fleet's batch, and the fleet flies the whole batch at once
+(:func:`sim_vehicle.lander.step_many`) before each runtime carries on (:meth:`complete_step`).
 """
 
 from __future__ import annotations
@@ -191,8 +194,8 @@ class VehicleRuntime:
         self._guard = OnboardGuard(self._problem, config.failsafe.fallback.cone)
         box = 10.0 * np.array([self._problem.fx_max_n, self._problem.fz_max_n])
         self._setpoint_limits = {  # beyond these no setpoint is taken (accept_setpoint)
-            SetpointKind.FORCE: box,
-            SetpointKind.ACCELERATION: box / self._problem.dry_mass_kg,
+            SetpointKind.FORCE: box.tolist(),
+            SetpointKind.ACCELERATION: (box / self._problem.dry_mass_kg).tolist(),
         }
         self._clock = clock
         self.counters = Counters()
@@ -214,6 +217,9 @@ class VehicleRuntime:
         self._rows = np.zeros((scenario.mission.substeps, 2))
         self._flown: tuple[tuple[float, float], tuple[float, float]] | None = None
         """The thrust commanded and applied over the last flown sample (ground telemetry)."""
+        self._batch: list[VehicleRuntime] | None = None
+        self.pending_force: np.ndarray | None = None
+        """The force of the sample handed to the fleet's batch, until it is flown."""
 
     # -- messages --------------------------------------------------------------------------
     def _event(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
@@ -273,8 +279,9 @@ class VehicleRuntime:
         if self._latest is not None and sp.time_s <= self._latest.time_s:
             return "setpoint_stale_or_duplicate"
         limit = self._setpoint_limits[sp.kind]
-        if not np.all(np.abs(sp.value) <= limit):
-            return "setpoint_out_of_envelope"
+        value = sp.value.tolist() if isinstance(sp.value, np.ndarray) else list(sp.value)
+        if len(value) != 2 or not (abs(value[0]) <= limit[0] and abs(value[1]) <= limit[1]):
+            return "setpoint_out_of_envelope"  # (NaN is beyond every limit)
         self._latest = sp
         return None
 
@@ -369,7 +376,7 @@ class VehicleRuntime:
         self.handle_message(rx)
         if self._phase is Phase.WAITING and self._started:
             self._begin_descent()
-        elif self._phase is Phase.DESCENDING:
+        elif self._phase is Phase.DESCENDING and self.pending_force is None:
             if self._aborted:
                 self._finish()
             elif self._latest is not before and self._sample is not None:
@@ -378,7 +385,7 @@ class VehicleRuntime:
     def on_timer(self) -> None:
         """Act on the timer if it is due (early calls do nothing)."""
         now = self._clock()
-        if self._phase is Phase.DONE or now < self._timer:
+        if self._phase is Phase.DONE or now < self._timer or self.pending_force is not None:
             return
         if self._phase is Phase.WAITING:
             if now > self._start_deadline:
@@ -402,12 +409,14 @@ class VehicleRuntime:
         if self._phase is Phase.WAITING:
             self.fail("stopped_before_start", f"{reason} before the mission started")
         elif self._phase is Phase.DESCENDING:
+            self.pending_force = None  # a sample handed to a batch that will not fly
             self._event(f"run {reason} at sample {self.lander.step_index}", MAV_SEVERITY_WARNING)
             self._finish()
 
     # -- phases ----------------------------------------------------------------------------
     def fail(self, reason: str, message: str) -> None:
         """End the run with a :class:`FlightError` in its summary."""
+        self.pending_force = None
         self.error = FlightError(reason, message)
         log.error("%s failed: %s", self.config.name, self.error)
         self._phase = Phase.DONE
@@ -466,6 +475,12 @@ class VehicleRuntime:
         if first < n:
             self._rows[max(first, 0) :] = self._command(sample)
 
+    def defer_steps(self, batch: list[VehicleRuntime] | None) -> None:
+        """From now on hand each sample to fly to ``batch`` (the runtime appends itself, with
+        :attr:`pending_force` set) instead of flying it; the owner of ``batch`` flies the
+        batch's landers and then calls :meth:`complete_step` on each. ``None``: fly at once."""
+        self._batch = batch
+
     def _advance(self, force: np.ndarray) -> None:
         """Fly the current sample with ``force`` and publish the next state, or finish."""
         self.counters.modes[self._mode.value] += 1
@@ -473,7 +488,21 @@ class VehicleRuntime:
             self._guard.flown(
                 _observation(self._sample), force if force.ndim == 1 else force.mean(0)
             )
+        if self._batch is not None:
+            self.pending_force = force
+            self._batch.append(self)
+            return
         self.lander.step(force)
+        self._stepped(force)
+
+    def complete_step(self) -> None:
+        """Carry on after the fleet flew the sample handed to its batch (the lander has taken
+        :attr:`pending_force`): tell the ground link, publish the next state, or finish."""
+        force, self.pending_force = self.pending_force, None
+        if force is not None and self._phase is Phase.DESCENDING:
+            self._stepped(force)
+
+    def _stepped(self, force: np.ndarray) -> None:
         if self._ground is not None:
             self._tell_ground_flown(force)
         if self._after_sample is not None:

@@ -40,7 +40,7 @@ def tree_copy(tmp_path: Path) -> Path:
 def test_the_contracts_hold() -> None:
     done = lint_imports(ROOT)
     assert done.returncode == 0, done.stdout + done.stderr
-    assert "3 kept, 0 broken" in done.stdout
+    assert "4 kept, 0 broken" in done.stdout
 
 
 @pytest.mark.timeout(120)
@@ -58,6 +58,7 @@ def test_the_contracts_hold() -> None:
         ("service/guidance/zemzev.py", "import logging", "is not allowed to import logging"),
         ("sim_vehicle/scenario.py", "import protocol.link", "is not allowed to import protocol"),
         ("lab/compare.py", "import zenoh", "lab.compare -> zenoh"),
+        ("lab/raw_baselines.py", "import protocol.codec", "lab.raw_baselines -> protocol"),
     ],
     ids=[
         "upward",
@@ -67,6 +68,7 @@ def test_the_contracts_hold() -> None:
         "logging",
         "core-to-edge",
         "zenoh",
+        "baseline-on-our-code",
     ],
 )
 def test_a_forbidden_import_breaks_a_contract(

@@ -16,66 +16,127 @@ to begin, re-solved from every measured state:
 Both axes then burn early (to reach the coast), coast together and brake together, which is where
 a thrust vector's 2-norm makes the horizontal correction cheap. When no coast is left (the root
 is not real, or tau is not in (0, T)), there is no gate: the final burn is due now.
+
+The functions take one vehicle (``Observation``, ``GuidanceProblem``, floats) or N of them (the
+batches, arrays of shape (N,)) alike: every operation is element-wise.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+from typing import Any
 
-from service.guidance.problem import GuidanceProblem, Observation
+import numpy as np
+
+from service.guidance.exact import pow_
+from service.guidance.problem import Array, Mask
 
 
 @dataclass(frozen=True)
 class BrakingGate:
-    """The gate T - tau from now: the state (x, z, vx, vz) the final burn of tau starts from."""
+    """The gate T - tau from now: the state (x, z, vx, vz) the final burn of tau starts from;
+    ``valid`` is False where no coast is left (there is no gate, the other fields are
+    meaningless). Floats for one vehicle, arrays (N,) for a batch."""
 
-    t_go_s: float
-    burn_s: float
-    x_m: float
-    z_m: float
-    vx_m_s: float
-    vz_m_s: float
+    t_go_s: Any
+    burn_s: Any
+    x_m: Any
+    z_m: Any
+    vx_m_s: Any
+    vz_m_s: Any
+    valid: Any = True
 
 
 def braking_gate(
-    observation: Observation, problem: GuidanceProblem, t_go_s: float, thrust_fraction: float
-) -> BrakingGate | None:
-    """The gate for a final burn at ``thrust_fraction`` of F_z,max, ``t_go_s`` before tf; None
-    when no coast is left."""
-    x, z = observation.r_m.tolist()
+    observation: Any, problem: Any, t_go_s: Any, thrust_fraction: float
+) -> BrakingGate:
+    """The gate for a final burn at ``thrust_fraction`` of F_z,max, ``t_go_s`` before tf."""
+    x, z = observation.r_m[..., 0], observation.r_m[..., 1]
     T, g0 = t_go_s, problem.gravity_m_s2
-    accel = thrust_fraction * problem.fz_max_n / observation.mass_kg
-    discriminant = T * T - (2.0 * (z - problem.zf_m) + g0 * T * T) / accel
-    if not discriminant > 0.0:
-        return None
-    tau = T - math.sqrt(discriminant)
-    if not 0.0 < tau < T:
-        return None
+    with np.errstate(all="ignore"):
+        accel = thrust_fraction * problem.fz_max_n / observation.mass_kg
+        discriminant = T * T - (2.0 * (z - problem.zf_m) + g0 * T * T) / accel
+        tau = T - np.sqrt(discriminant)
+        net = accel - g0
+        coast = (problem.target_x_m - x) / (T - 0.5 * tau)
+        return BrakingGate(
+            T - tau,
+            tau,
+            problem.target_x_m - 0.5 * coast * tau,
+            problem.zf_m + 0.5 * net * tau * tau,
+            coast,
+            -net * tau,
+            (discriminant > 0.0) & (tau > 0.0) & (tau < T),
+        )
+
+
+_HALF, _TWO, _ZERO = np.array(0.5), np.array(2.0), np.array(0.0)
+
+
+def gate_into(
+    x: Array,
+    z: Array,
+    mass_kg: Array,
+    t_go_s: Array,
+    burn_thrust_n: Array,
+    gravity_m_s2: Array,
+    zf_m: Array,
+    target_x_m: Array,
+    aim: Array,
+) -> tuple[Array, Mask]:
+    """:func:`braking_gate` on arrays (N,), with ``burn_thrust_n`` = thrust_fraction * F_z,max,
+    for a caller that has floating-point errors ignored: writes the gate's state
+    [[x, z], [vx, vz]] into ``aim`` (2, 2, N) and returns (its t_go, valid)."""
+    T, g0 = t_go_s, gravity_m_s2
+    accel = burn_thrust_n / mass_kg
+    discriminant = T * T - (_TWO * (z - zf_m) + g0 * T * T) / accel
+    tau = T - np.sqrt(discriminant)
     net = accel - g0
-    coast = (problem.target_x_m - x) / (T - 0.5 * tau)
-    return BrakingGate(
-        T - tau,
-        tau,
-        problem.target_x_m - 0.5 * coast * tau,
-        problem.zf_m + 0.5 * net * tau * tau,
-        coast,
-        -net * tau,
-    )
+    coast = np.divide(target_x_m - x, T - _HALF * tau, out=aim[1, 0])
+    np.subtract(target_x_m, _HALF * coast * tau, out=aim[0, 0])
+    np.add(zf_m, _HALF * net * tau * tau, out=aim[0, 1])
+    np.multiply(-net, tau, out=aim[1, 1])
+    valid = (discriminant > _ZERO) & (tau > _ZERO) & (tau < T)
+    return T - tau, valid
 
 
-def gate_errors(
-    observation: Observation, problem: GuidanceProblem, gate: BrakingGate
-) -> tuple[float, float, float, float]:
-    """Zero-effort errors to the gate at its time, (ZEM_x, ZEM_z, ZEV_x, ZEV_z):
-    ZEM = r_g - (r + v T_g + g T_g^2/2), ZEV = v_g - (v + g T_g), with g = (0, -g0)."""
-    rx, rz = observation.r_m.tolist()
-    vx, vz = observation.v_m_s.tolist()
-    gz = -problem.gravity_m_s2
-    T = gate.t_go_s
+def aim_errors(
+    r_m: Array,
+    v_m_s: Array,
+    t_go_s: Any,
+    gravity_m_s2: Any,
+    target_m: Array,
+    gate_r_m: Array | None = None,
+    gate_v_m_s: Array | None = None,
+    at_gate: Any = True,
+    t_go_sq: Any = None,
+) -> tuple[Array, Array]:
+    """Zero-effort errors (ZEM, ZEV) over ``t_go_s``, axis first ([x, z] x ...): to the gate
+    state (``gate_r_m``, ``gate_v_m_s``) where ``at_gate``, to ``target_m`` at rest elsewhere
+    (or everywhere without a gate): ZEM = r_aim - (r + v T + g T^2/2), ZEV = v_aim - (v + g T),
+    with g = (0, -g0); ``t_go_sq`` is t_go ** 2 if the caller has it."""
+    gz = -gravity_m_s2
+    free_r = r_m + v_m_s * t_go_s  # then the vertical axis falls
+    free_r[1] += 0.5 * gz * (pow_(t_go_s, 2) if t_go_sq is None else t_go_sq)
+    free_v = np.array(v_m_s, dtype=float)
+    free_v[1] += gz * t_go_s
+    if gate_r_m is None or gate_v_m_s is None:
+        return target_m - free_r, -free_v
     return (
-        gate.x_m - (rx + vx * T),
-        gate.z_m - (rz + vz * T + 0.5 * gz * T**2),
-        gate.vx_m_s - vx,
-        gate.vz_m_s - (vz + gz * T),
+        np.where(at_gate, gate_r_m, target_m) - free_r,
+        np.where(at_gate, gate_v_m_s - free_v, -free_v),
     )
+
+
+def gate_errors(observation: Any, problem: Any, gate: BrakingGate) -> tuple[Any, Any, Any, Any]:
+    """Zero-effort errors to the gate at its time, (ZEM_x, ZEM_z, ZEV_x, ZEV_z)."""
+    zem, zev = aim_errors(
+        np.asarray(observation.r_m).T,
+        np.asarray(observation.v_m_s).T,
+        gate.t_go_s,
+        problem.gravity_m_s2,
+        np.asarray(problem.target_m).T,
+        np.array([gate.x_m, gate.z_m]),
+        np.array([gate.vx_m_s, gate.vz_m_s]),
+    )
+    return zem[0], zem[1], zev[0], zev[1]

@@ -11,28 +11,30 @@ in the thrust u,
 and the filter returns the thrust inside the box that satisfies it and is nearest (in box-
 normalised units) to the law's command. When the inequality cannot be met inside the box it
 returns the box corner that does best. The filter is pure and keeps no state of its own.
+
+It works on N vehicles at once (arrays (N,), (N, 2)), element by element; the dot products are
+numpy's (BLAS) per row.
 """
 
 from __future__ import annotations
 
-import functools
-import math
-from dataclasses import dataclass, field, replace
+import dataclasses
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 
-from service.guidance.critic import Critic, CriticState
-from service.guidance.estimation import disturbance_components
-from service.guidance.law import GuidanceLaw
-from service.guidance.problem import (
-    Array,
-    GuidanceProblem,
-    Observation,
-    StepInfo,
-    clip_symmetric,
-)
+from service.guidance.batch import ObservationBatch, ProblemBatch, StepInfoBatch, all_true
+from service.guidance.critic import Critic
+from service.guidance.estimation import disturbance_unchecked
+from service.guidance.exact import clip_symmetric, dot, max_, sign
+from service.guidance.law import GuidanceLaw, OneVehicle
+from service.guidance.problem import Array, GuidanceProblem, Mask, Observation
 from service.guidance.zemzev import ZemZev
+
+_ZERO, _ONE, _TWO = np.array(0.0), np.array(1.0), np.array(2.0)
+_EDGE_LIMIT = 1.0 + 1e-12
+"""A candidate of the projection lies on the square when |y_i| <= this."""
 
 
 @dataclass(frozen=True)
@@ -45,205 +47,204 @@ class ConeFilter:
     braking_fraction: float = 0.5
     slack_m: float = 0.25
 
-    def constraint_components(
-        self, obs: Observation, problem: GuidanceProblem, d_hat: tuple[float, float]
-    ) -> tuple[float, float, float, float]:
-        """``constraint`` in plain floats: (c_x, c_z, b, h)."""
-        t = problem.tan_glide_slope
-        rx, rz = obs.r_m.tolist()
-        vx, vz = obs.v_m_s.tolist()
-        dx = rx - problem.target_x_m
-        s = math.copysign(1.0, dx) if dx != 0.0 else math.copysign(1.0, vx)
+    def constraint_many(
+        self, obs: ObservationBatch, problems: ProblemBatch, d_hat: Array
+    ) -> tuple[Array, Array, Array]:
+        """(c (N, 2), b (N,), h (N,)): the filter needs c . u >= b; h is the cone margin."""
+        with np.errstate(all="ignore"):
+            return self.constraint_unchecked(obs, problems, d_hat)
+
+    def constraint_unchecked(
+        self, obs: ObservationBatch, problems: ProblemBatch, d_hat: Array
+    ) -> tuple[Array, Array, Array]:
+        """:meth:`constraint_many` for a caller that has floating-point errors ignored."""
+        n = len(obs)
+        t = problems.tan_glide_slope
+        rx, vx = obs.r_m[:, 0], obs.v_m_s[:, 0]
+        dx = rx - problems.target_x_m
+        c = np.empty((n, 2))  # [-s, tan(theta)], s = sign(rx - x*) (of vx on the axis)
+        s = np.copysign(_ONE, dx)
+        zero = dx == _ZERO
+        if np.count_nonzero(zero):
+            s = np.where(zero, np.copysign(_ONE, vx), s)
+        np.negative(s, out=c[:, 0])
+        c[:, 1] = t
         m = obs.mass_kg
-        h = t * (rz - problem.zf_m) - abs(dx)  # glide_slope_margin_m
-        h_dot = t * vz - s * vx
-        drift = t * (d_hat[1] - problem.gravity_m_s2) - s * d_hat[0]
-        best = _box_reach(t, problem.fx_max_n, problem.fz_max_n) / m + drift
-        a_b = max(self.braking_fraction * best, 1e-6)
-        room = max(h + self.slack_m, 0.0)
-        root = math.sqrt(2.0 * a_b * room)
-        h2 = h_dot + root
-        required = -self.alpha_per_s * h2
-        if root > 1e-9 and h_dot < 0.0:
-            required -= a_b * h_dot / root
-        return -s, t, m * (required - drift), h
+        h = t * (obs.r_m[:, 1] - problems.zf_m) - abs(dx)  # glide_slope_margin_m
+        # t vz - s vx and t (d_z - g0) - s d_x: the sums of c . [vx, vz] and c . [d_x, d_z - g0]
+        # (a - b is a + (-b), and (-s) x is -(s x))
+        terms = np.empty((2, n, 2))
+        np.multiply(c, obs.v_m_s, out=terms[0])
+        np.subtract(d_hat, problems.gravity_up_m_s2, out=terms[1])
+        terms[1] *= c
+        h_dot, drift = terms[:, :, 1] + terms[:, :, 0]
+        # |c| . F_max: the box's best thrust along grad h (either side)
+        reach = problems.thrust_along_cone_normal_n
+        a_b = np.maximum(self.braking_fraction * (reach / m + drift), 1e-6)
+        margin = h + self.slack_m
+        if np.count_nonzero(margin == _ZERO):
+            margin = max_(margin, 0.0)  # a zero margin keeps its sign, as Python's max has it
+        else:
+            np.maximum(margin, _ZERO, out=margin)  # the same where no margin is a zero
+        root = np.sqrt(_TWO * a_b * margin)
+        required = -self.alpha_per_s * (h_dot + root)
+        braking = (root > 1e-9) & (h_dot < _ZERO)
+        if np.count_nonzero(braking):
+            required = np.where(braking, required - a_b * h_dot / root, required)
+        return c, m * (required - drift), h
+
+    def constraint(
+        self, obs: Observation, problem: GuidanceProblem, d_hat: Array
+    ) -> tuple[Array, float, float]:
+        """:meth:`constraint_many` for one vehicle: (c (2,), b, h)."""
+        c, b, h = self.constraint_many(
+            ObservationBatch.of([obs]),
+            ProblemBatch.of([problem]),
+            np.asarray(d_hat, dtype=float).reshape(1, 2),
+        )
+        return c[0], float(b[0]), float(h[0])
 
     def guard(
         self, force_n: Array, obs: Observation, problem: GuidanceProblem, d_hat: Array
     ) -> tuple[Array, bool]:
         """``force_n`` projected onto the thrust box and the barrier at ``obs``, given the
         disturbance estimate ``d_hat``; and whether the projection changed it."""
-        cx, cz, b, _ = self.constraint_components(obs, problem, (float(d_hat[0]), float(d_hat[1])))
-        ux, uz = np.asarray(force_n, dtype=float).tolist()
-        fx, fz, _ = project_components(ux, uz, cx, cz, b, problem.fx_max_n, problem.fz_max_n)
-        return np.array([fx, fz]), (fx, fz) != (ux, uz)
-
-    def constraint(
-        self, obs: Observation, problem: GuidanceProblem, d_hat: Array
-    ) -> tuple[Array, float, float]:
-        """(c, b, h): the filter needs c . u >= b; h is the cone margin."""
-        cx, cz, b, h = self.constraint_components(obs, problem, (float(d_hat[0]), float(d_hat[1])))
-        return np.array([cx, cz]), b, h
+        c, b, _ = self.constraint(obs, problem, d_hat)
+        u0 = np.asarray(force_n, dtype=float).reshape(1, 2)
+        fmax = np.asarray(problem.thrust_max_n, dtype=float).reshape(1, 2)
+        force, _ = project_to_box_halfplane(u0, c[None], np.array([b]), fmax)
+        return force[0], bool(np.any(force[0] != u0[0]))
 
 
-def _dot2(a0: float, a1: float, b0: float, b1: float) -> float:
-    """a . b for two-vectors, through numpy as the array form computes it: its BLAS dot fuses
-    the second multiply-add, and the filter's own feedback through d_hat amplifies a difference
-    in the last bit into a visibly different descent."""
-    return float(np.dot([a0, a1], [b0, b1]))
-
-
-_DOT_SLACK = 8.0 * 2.0**-53
-"""|plain a.b - numpy's a.b| <= 4 u (|a0 b0| + |a1 b1|) (u = 2^-53): numpy fuses the second
-multiply-add, the plain sum rounds three times. Twice that is the margin of ``_dot2_at_least``."""
-
-
-def _dot2_at_least(a0: float, a1: float, b0: float, b1: float, bound: float) -> bool:
-    """``_dot2``(a, b) >= bound, decided from the plain float sum when it is clear of ``bound``
-    by more than the two can differ (the usual case), and through numpy otherwise."""
-    p0, p1 = a0 * b0, a1 * b1
-    gap = (p0 + p1) - bound
-    margin = _DOT_SLACK * (abs(p0) + abs(p1)) + 1e-300  # + whatever underflow loses
-    if gap > margin:
-        return True
-    if -gap > margin:
-        return False
-    return _dot2(a0, a1, b0, b1) >= bound  # close, or not finite
-
-
-@functools.lru_cache(maxsize=64)
-def _box_reach(tan_slope: float, fx_max: float, fz_max: float) -> float:
-    """|c| . F_max = F_x + tan(theta) F_z: the box's best thrust along grad h (either side)."""
-    return _dot2(1.0, abs(tan_slope), fx_max, fz_max)
-
-
-def _sign(value: float) -> float:
-    """np.sign for one float."""
-    return 1.0 if value > 0.0 else (-1.0 if value < 0.0 else value * 0.0)
-
-
-def project_components(
-    u0x: float, u0z: float, cx: float, cz: float, b: float, fx_max: float, fz_max: float
-) -> tuple[float, float, bool]:
-    """``project_to_box_halfplane`` in plain floats: (u_x, u_z, feasible)."""
-    u0x, u0z = clip_symmetric(u0x, fx_max), clip_symmetric(u0z, fz_max)
-    if _dot2_at_least(cx, cz, u0x, u0z, b):
-        return u0x, u0z, True
-    ax, az = cx * fx_max, cz * fz_max  # constraint on y: a . y >= b
-    y0x, y0z = u0x / fx_max, u0z / fz_max
-    # candidates: projection onto the line, then the line's crossings of the square's edges
-    k = (b - _dot2(ax, az, y0x, y0z)) / _dot2(ax, az, ax, az)
-    candidates = [(y0x + k * ax, y0z + k * az)]
-    if abs(az) > 1e-300:  # crossings of the edges y_x = -1, +1
-        candidates += [(edge, (b - ax * edge) / az) for edge in (-1.0, 1.0)]
-    if abs(ax) > 1e-300:  # crossings of the edges y_z = -1, +1
-        candidates += [((b - az * edge) / ax, edge) for edge in (-1.0, 1.0)]
-    best: tuple[float, float] | None = None
-    best_d2 = math.inf
-    limit = 1.0 + 1e-12
-    for yx, yz in candidates:
-        if abs(yx) <= limit and abs(yz) <= limit:
-            ex, ez = yx - y0x, yz - y0z
-            d2 = ex * ex + ez * ez
-            if best is None or d2 < best_d2:
-                best, best_d2 = (yx, yz), d2
-    if best is None:
-        return _sign(ax) * fx_max, _sign(az) * fz_max, False
-    return clip_symmetric(best[0], 1.0) * fx_max, clip_symmetric(best[1], 1.0) * fz_max, True
-
-
-def project_to_box_halfplane(u0: Array, c: Array, b: float, fmax: Array) -> tuple[Array, bool]:
-    """Nearest u to u0 (in units of the box) with |u_i| <= fmax_i and c . u >= b.
+def project_to_box_halfplane(u0: Array, c: Array, b: Array, fmax: Array) -> tuple[Array, Mask]:
+    """Nearest u to u0 (in units of the box) with |u_i| <= fmax_i and c . u >= b, per row of
+    (N, 2) arrays (b (N,)).
 
     Returns (u, feasible). With y = u / fmax the problem is a Euclidean projection onto a
     half-plane intersected with the unit square; when they do not meet, the square's corner
     that maximises c . u is returned.
     """
-    ux, uz, feasible = project_components(
-        float(u0[0]), float(u0[1]), float(c[0]), float(c[1]), b, float(fmax[0]), float(fmax[1])
-    )
-    return np.array([ux, uz]), feasible
+    return _project(clip_symmetric(u0, fmax), c, b, fmax)
+
+
+def _project(u0: Array, c: Array, b: Array, fmax: Array) -> tuple[Array, Mask]:
+    """:func:`project_to_box_halfplane` of a ``u0`` inside the box."""
+    inside = dot(c, u0) >= b
+    if np.count_nonzero(inside) == len(inside):
+        return u0, inside
+    rows = np.flatnonzero(~inside)
+    u, feasible = u0.copy(), inside.copy()
+    u[rows], feasible[rows] = _onto_square(u0[rows], c[rows], b[rows], fmax[rows])
+    return u, feasible
+
+
+def _onto_square(u0: Array, c: Array, b: Array, fmax: Array) -> tuple[Array, Mask]:
+    """The projection of ``u0`` (with c . u0 < b) onto the half-plane within the square: the
+    projection onto the line, then the line's crossings of the square's edges y_x = -1, +1 and
+    y_z = -1, +1; the first nearest candidate on the square wins. None on it: the corner."""
+    n = len(b)
+    a = c * fmax  # the constraint on y: a . y >= b
+    y0 = u0 / fmax
+    ax, az = a[:, 0], a[:, 1]
+    yx, yz = np.empty((5, n)), np.empty((5, n))
+    with np.errstate(all="ignore"):
+        k = (b - dot(a, y0)) / dot(a, a)
+        yx[0], yz[0] = y0[:, 0] + k * ax, y0[:, 1] + k * az
+        yx[1], yz[1] = -1.0, (b - ax * -1.0) / az
+        yx[2], yz[2] = 1.0, (b - ax * 1.0) / az
+        yx[3], yz[3] = (b - az * -1.0) / ax, -1.0
+        yx[4], yz[4] = (b - az * 1.0) / ax, 1.0
+        ex, ez = yx - y0[:, 0], yz - y0[:, 1]
+        d2 = ex * ex + ez * ez
+    crosses_x, crosses_z = abs(az) > 1e-300, abs(ax) > 1e-300
+    on = (abs(yx) <= _EDGE_LIMIT) & (abs(yz) <= _EDGE_LIMIT)
+    on[1:3] &= crosses_x
+    on[3:5] &= crosses_z
+    found = on[0].copy()
+    best, best_d2 = np.zeros(n, dtype=np.intp), d2[0]
+    for j in range(1, 5):
+        better = on[j] & (~found | (d2[j] < best_d2))
+        best, best_d2 = np.where(better, j, best), np.where(better, d2[j], best_d2)
+        found |= on[j]
+    rows = np.arange(n)
+    chosen = np.stack([yx[best, rows], yz[best, rows]], axis=-1)
+    return np.where(found[:, None], clip_symmetric(chosen, 1.0) * fmax, sign(a) * fmax), found
 
 
 @dataclass(frozen=True)
 class FilteredState:
+    """The inner law's state, the previous observation (``has_previous`` False before the
+    first step) and the last commanded thrust (N, 2)."""
+
     inner: Any
-    previous: Observation | None
+    previous: ObservationBatch
+    has_previous: Mask
     last_force_n: Array
 
 
 @dataclass(frozen=True)
-class Filtered:
+class Filtered(OneVehicle):
     """Any law behind the cone filter. The inner law is told the thrust actually commanded
-    (laws that remember their own command keep it in ``last_force_n``)."""
+    (laws that remember their own command keep it in ``last_force_n``, or take it through a
+    ``commanded(state, force_n)`` method). The filter's d_hat is the critic's own when the
+    inner law is :class:`Critic`: it estimates it from the same previous observation and
+    commanded thrust."""
 
     name: ClassVar[str] = "filtered"
     inner: GuidanceLaw = field(default_factory=ZemZev)
     cone: ConeFilter = field(default_factory=ConeFilter)
 
-    def reset(self, problem: GuidanceProblem, observation: Observation) -> FilteredState:
-        return FilteredState(self.inner.reset(problem, observation), None, np.zeros(2))
+    def reset_many(self, problems: ProblemBatch, observations: ObservationBatch) -> FilteredState:
+        n = len(observations)
+        inner = self.inner.reset_many(problems, observations)
+        return FilteredState(inner, observations, np.zeros(n, dtype=bool), np.zeros((n, 2)))
 
-    def step(
-        self, state: FilteredState, observation: Observation, problem: GuidanceProblem
-    ) -> tuple[FilteredState, Array, StepInfo]:
-        inner_before = state.inner
-        inner_state, u0, info = self.inner.step(inner_before, observation, problem)
-        d = info.disturbance_estimate_m_s2
-        if (
-            type(inner_before) is CriticState
-            and inner_before.previous is state.previous
-            and inner_before.last_force_n is state.last_force_n
-            and d is not None
-        ):  # the critic has just estimated d_hat from these very inputs
-            d_hat = (float(d[0]), float(d[1]))
+    def step_many(
+        self, state: FilteredState, observations: ObservationBatch, problems: ProblemBatch
+    ) -> tuple[FilteredState, Array, StepInfoBatch]:
+        with np.errstate(all="ignore"):
+            return self._step(state, observations, problems)
+
+    def _step(
+        self, state: FilteredState, obs: ObservationBatch, problems: ProblemBatch
+    ) -> tuple[FilteredState, Array, StepInfoBatch]:
+        inner = self.inner
+        step = getattr(inner, "step_unchecked", None) or inner.step_many
+        inner_state, u0, info = step(state.inner, obs, problems)
+        d_hat = info.disturbance_estimate_m_s2
+        if not isinstance(inner, Critic) or d_hat is None:
+            d_hat, _ = disturbance_unchecked(
+                state.previous, state.has_previous, obs, state.last_force_n, problems.gravity_m_s2
+            )
+        c, b, h = self.cone.constraint_unchecked(obs, problems, d_hat)
+        fmax = problems.thrust_max_n
+        # a law whose commands never leave the box needs no clip (it would return them as
+        # they are)
+        clipped = u0 if getattr(inner, "commands_in_box", False) else clip_symmetric(u0, fmax)
+        force, feasible = _project(clipped, c, b, fmax)
+        n = len(obs)
+        if force is clipped:  # every command satisfies the barrier already
+            active = np.zeros(n, dtype=bool)
         else:
-            d_hat = disturbance_components(state.previous, observation, state.last_force_n, problem)
-        cx, cz, b, h = self.cone.constraint_components(observation, problem, d_hat)
-        fx_max, fz_max = problem.fx_max_n, problem.fz_max_n
-        u0x, u0z = np.asarray(u0, dtype=float).tolist()
-        # clip_symmetric, inlined:
-        clipped_x = -fx_max if u0x < -fx_max else (fx_max if u0x > fx_max else u0x)
-        clipped_z = -fz_max if u0z < -fz_max else (fz_max if u0z > fz_max else u0z)
-        fx, fz, feasible = project_components(clipped_x, clipped_z, cx, cz, b, fx_max, fz_max)
-        if (
-            fx == u0x
-            and fz == u0z
-            and type(inner_state) is CriticState
-            and inner_state.last_force_n is u0
-        ):  # the critic's own array already holds exactly this command
-            force = u0
-        else:
-            force = np.array([fx, fz])
-            inner_state = _commanded(inner_state, force)
+            active = (force[:, 0] != clipped[:, 0]) | (force[:, 1] != clipped[:, 1])
         extra = {
             **info.extra,  # (empty for the project's laws)
             "cone_margin_m": h,
-            "filter_active": fx != clipped_x or fz != clipped_z,
+            "filter_active": active,
             "filter_feasible": feasible,
         }
-        if type(info) is StepInfo:  # what dataclasses.replace(info, extra=extra) builds
-            info = StepInfo(info.weights, info.residual, d, extra)
-        else:
-            info = replace(info, extra=extra)
-        return FilteredState(inner_state, observation, force), force, info
+        info = StepInfoBatch(info.weights, info.residual, info.disturbance_estimate_m_s2, extra)
+        inner_state = _commanded(inner, inner_state, force)
+        return FilteredState(inner_state, obs, all_true(n), force), force, info
 
 
-def _commanded(inner_state: Any, force: Array) -> Any:
-    """The inner law's state told the thrust actually commanded, where it keeps its own.
-
-    The critic's state is rebuilt directly: ``dataclasses.replace`` costs as much as the whole
-    filter."""
-    if type(inner_state) is CriticState:
-        return CriticState(
-            inner_state.adaptive,
-            inner_state.previous,
-            force,
-            inner_state.previous_regressor,
-            inner_state.braking,
-        )
+def _commanded(inner: Any, inner_state: Any, force: Array) -> Any:
+    """The inner law's state told the thrust actually commanded, where it keeps its own."""
+    commanded = getattr(inner, "commanded", None)
+    if commanded is not None:
+        return commanded(inner_state, force)
     if hasattr(inner_state, "last_force_n"):
-        return replace(inner_state, last_force_n=force)
+        return dataclasses.replace(inner_state, last_force_n=force)
     return inner_state
 
 

@@ -52,16 +52,21 @@ time (a diagnostic; everything else is deterministic given the inputs).
 
 Compiled problems are cached per process and node count (:func:`fuel_optimal.solve_shared`),
 behind a lock; the law object itself stays a frozen dataclass and its state is explicit.
+
+Each vehicle's re-plan is its own SOCP: ``step_many`` loops over the vehicles, one
+:class:`ConvexState` each (held in :class:`ConvexStates`), and answers with the batches.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
 import numpy as np
 
+from service.guidance.batch import ObservationBatch, ProblemBatch, StepInfoBatch
 from service.guidance.estimation import estimate_disturbance
 from service.guidance.fuel_optimal import (
     PlanInputs,
@@ -71,6 +76,7 @@ from service.guidance.fuel_optimal import (
     solve_shared,
     tangent_box,
 )
+from service.guidance.law import OneVehicle
 from service.guidance.problem import Array, GuidanceProblem, Observation, StepInfo
 from service.guidance.zemzev import zero_effort_errors
 
@@ -105,7 +111,20 @@ class ConvexState:
 
 
 @dataclass(frozen=True)
-class Convex:
+class ConvexStates:
+    """N vehicles' :class:`ConvexState`, an object array (N,)."""
+
+    rows: np.ndarray
+
+    @staticmethod
+    def of(states: list[ConvexState]) -> ConvexStates:
+        rows = np.empty(len(states), dtype=object)
+        rows[:] = states
+        return ConvexStates(rows)
+
+
+@dataclass(frozen=True)
+class Convex(OneVehicle):
     """Receding-horizon fuel-optimal guidance; the module docstring explains each parameter.
 
     Defaults: 50 nodes, re-plan at 1 Hz, ZEM/ZEV below t_go = 2 s, 3 linearisations on the
@@ -142,8 +161,45 @@ class Convex:
         if self.first_iterations < 1:
             raise ValueError("first_iterations must be >= 1")
 
-    def reset(self, problem: GuidanceProblem, observation: Observation) -> ConvexState:
-        return ConvexState()
+    def reset_many(self, problems: ProblemBatch, observations: ObservationBatch) -> ConvexStates:
+        return ConvexStates.of([ConvexState() for _ in range(len(observations))])
+
+    def step_many(
+        self, state: ConvexStates, observations: ObservationBatch, problems: ProblemBatch
+    ) -> tuple[ConvexStates, Array, StepInfoBatch]:
+        """One SOCP per vehicle: :meth:`step_vehicle` on each row in turn. A vehicle whose
+        observation was rejected reports d_hat NaN (its ``StepInfo`` has none)."""
+        n = len(observations)
+        states, forces, infos = [], np.zeros((n, 2)), []
+        for i in range(n):
+            new, forces[i], info = self.step_vehicle(
+                state.rows[i], observations.row(i), problems.row(i)
+            )
+            states.append(new)
+            infos.append(info)
+        d_hat = np.array(
+            [
+                np.full(2, np.nan)
+                if i.disturbance_estimate_m_s2 is None
+                else i.disturbance_estimate_m_s2
+                for i in infos
+            ]
+        ).reshape(n, 2)
+        keys = dict.fromkeys(k for i in infos for k in i.extra)
+        extra = {}
+        for key in keys:
+            extra[key] = np.empty(n, dtype=object)
+            extra[key][:] = [i.extra.get(key) for i in infos]
+        return ConvexStates.of(states), forces, StepInfoBatch(None, None, d_hat, extra)
+
+    def commanded(self, state: ConvexStates, force_n: Array) -> ConvexStates:
+        """``state`` told the thrust actually commanded (N, 2)."""
+        return ConvexStates.of(
+            [
+                dataclasses.replace(s, last_force_n=f)
+                for s, f in zip(state.rows, force_n, strict=True)
+            ]
+        )
 
     # ------------------------------------------------------------------ planning
     def _inputs(
@@ -244,9 +300,10 @@ class Convex:
         zev = zev - disturbance * t_go
         return np.asarray(6.0 * zem / t_go**2 - 2.0 * zev / t_go, dtype=float)
 
-    def step(
+    def step_vehicle(
         self, state: ConvexState, observation: Observation, problem: GuidanceProblem
     ) -> tuple[ConvexState, Array, StepInfo]:
+        """One vehicle's step."""
         obs = observation
         fmax = problem.thrust_max_n
         finite = (

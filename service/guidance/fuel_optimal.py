@@ -26,13 +26,18 @@ optimal; fuel within 0.012 % of FINDINGS.md section 4 (which rounds to 1 kg); op
 lower bound <= 2.9 kg (case 1), 0.01 kg (case 2), 0.6 kg (case 3); sigma - ||u|| <= 5e-9;
 the fuel changes by < 0.01 kg from the 2nd to the 3rd linearisation; ~0.08 s per SOCP.
 
-The cvxpy problem is built once per node count with Parameters only (DPP), so re-solving for a
-new initial state, horizon, mass profile or cone margin re-uses the compiled problem; the solver
-is Clarabel. ``soft=True`` builds the variant the receding-horizon law uses (soft terminal
-condition and soft vertical headroom; see :mod:`service.guidance.convex`). Like every guidance
-core this module does no I/O, reads no clock and does not log; ``solve_s`` is the solver's own
-reported time. cvxpy is imported only when a problem is built, so the module imports without
-it.
+The cvxpy problem is built once per node count with Parameters only (DPP) and compiled when
+the :class:`FuelOptimalSocp` is made: cvxpy's compiled map from the Parameters to the solver's
+data is kept, and a solve evaluates it with numpy and calls Clarabel directly, without cvxpy
+(whose per-solve overhead, ~4 ms, was about a third of a 50-node solve). Clarabel gets the very
+data cvxpy would give it, in the same layout and with the same default settings, so the
+solutions are bit for bit those of ``problem.solve(solver=cp.CLARABEL)``; statuses are cvxpy's
+names (a Clarabel failure is ``solver_error: SolverError``, as cvxpy raised it), but no
+"inaccurate" warning is emitted. ``soft=True`` builds the variant the receding-horizon law
+uses (soft terminal condition and soft vertical headroom; see :mod:`service.guidance.convex`).
+Like every guidance core this module does no I/O, reads no clock and does not log;
+``solve_s`` is the solver's own reported time. cvxpy and Clarabel are imported only when a
+problem is built, so the module imports without them.
 """
 
 from __future__ import annotations
@@ -144,13 +149,113 @@ class PlanInputs:
     headroom_penalty_kg_per_m_s: float = 0.0
 
 
+_CLARABEL_STATUS = {
+    "Solved": "optimal",
+    "PrimalInfeasible": "infeasible",
+    "DualInfeasible": "unbounded",
+    "AlmostSolved": "optimal_inaccurate",
+    "AlmostPrimalInfeasible": "infeasible_inaccurate",
+    "AlmostDualInfeasible": "unbounded_inaccurate",
+    "MaxIterations": "user_limit",
+    "MaxTime": "user_limit",
+}
+"""Clarabel's statuses by the names cvxpy gives them (its ``CLARABEL.STATUS_MAP``). Any other
+(NumericalError, InsufficientProgress, ...) is a solver error, which cvxpy raised as a
+``SolverError``: it is reported as ``solver_error: SolverError``, as when cvxpy solved."""
+
+NONNEG_TOLERANCE = 1e-10
+"""A nonneg Parameter takes values down to minus this (cvxpy's ``GENERAL_PROJECTION_TOL``)."""
+
+
+@dataclass(frozen=True)
+class _Slot:
+    """Where a Parameter's value (flattened in Fortran order) sits in the parameter vector."""
+
+    name: str
+    start: int
+    stop: int
+
+
+class _ConicData:
+    """The solver data of a compiled problem, as an affine map of the parameter vector.
+
+    cvxpy compiles a DPP problem to a tensor with one row per stored entry of the solver's
+    [A | b] and of q, the entry being that row times [parameters, 1]. Here every row has a
+    single term, a coefficient times one parameter (or times the trailing 1), so the data of a
+    solve is one gather and multiply. The numbers are the ones cvxpy computes (its sparse
+    product gives 0.0 + coefficient * parameter; A is negated, as cvxpy hands Clarabel -A),
+    in its sparse layout, explicit zeros included, so Clarabel does the same arithmetic.
+    """
+
+    def __init__(self, cvx: Any, problem: cp.Problem, params: dict[str, Any]) -> None:
+        import scipy.sparse as sp
+
+        for param in params.values():  # any admissible values: the tensors do not use them
+            param.value = np.ones(param.shape)
+        data, _, _ = problem.get_problem_data(cvx.CLARABEL)
+        prog = data[cvx.settings.PARAM_PROB]
+        nx = int(prog.x.size)
+        by_id = {param.id: name for name, param in params.items()}
+        self.slots = [
+            _Slot(by_id[pid], col, col + int(prog.param_id_to_size[pid]))
+            for pid, col in prog.param_id_to_col.items()
+            if pid in by_id
+        ]
+        self.size = int(prog.total_param_size) + 1
+        (self.constant,) = (c for pid, c in prog.param_id_to_col.items() if pid not in by_id)
+        prog.reduced_A.cache()
+        reduced = prog.reduced_A.reduced_mat.tocsr()
+        indices, indptr, (rows, cols) = prog.reduced_A.problem_data_index
+        q_tensor = prog.q.tocoo()
+        q_tensor.eliminate_zeros()
+        in_q = q_tensor.row < nx
+        dims = prog.cone_dims
+        if (  # pragma: no cover - a construction error
+            any(getattr(prog, attr, None) is not None for attr in ("P", "lb_tensor", "ub_tensor"))
+            or dims.psd
+            or dims.exp
+            or dims.p3d
+            or dims.pnd
+            or cols != nx + 1
+            or np.any(np.diff(reduced.indptr) != 1)
+            or len(np.unique(q_tensor.row[in_q])) != np.count_nonzero(in_q)
+        ):
+            raise RuntimeError("fuel-optimal SOCP compiled to an unexpected form")
+        self.coef = np.asarray(reduced.data, dtype=float)
+        self.column = np.asarray(reduced.indices, dtype=np.intp)
+        self.split = int(indptr[nx])
+        self.b_rows = np.asarray(indices[self.split :], dtype=np.intp)
+        self.q_rows = np.asarray(q_tensor.row[in_q], dtype=np.intp)
+        self.q_column = np.asarray(q_tensor.col[in_q], dtype=np.intp)
+        self.q_coef = np.asarray(q_tensor.data[in_q], dtype=float)
+        self.nx = nx
+        self.rows = int(rows)
+        self.A = sp.csc_array(
+            (np.zeros(self.split), indices[: self.split], indptr[: nx + 1]), shape=(rows, nx)
+        )
+        self.P = sp.triu(sp.csc_array((nx, nx))).tocsc()
+        self.var_offset = {int(k): int(v) for k, v in prog.var_id_to_col.items()}
+        self.dims = (int(dims.zero), int(dims.nonneg), tuple(int(d) for d in dims.soc))
+
+    def update(self, pv: Array) -> tuple[Array, Array]:
+        """Write A's entries for parameter vector ``pv`` into ``self.A``; return (q, b)."""
+        values = self.coef * pv[self.column]
+        values += 0.0  # as the sparse product's sum starting from 0.0 (-0.0 becomes 0.0)
+        np.negative(values[: self.split], out=self.A.data)
+        b = np.zeros(self.rows)
+        b[self.b_rows] = values[self.split :]
+        q = np.zeros(self.nx)
+        q[self.q_rows] = self.q_coef * pv[self.q_column] + 0.0
+        return q, b
+
+
 class FuelOptimalSocp:
     """The parametrised SOCP for a fixed node count; build once, solve many times.
 
     ``soft`` replaces the hard terminal condition and the strict F_z limit by exact penalties
-    (see :class:`PlanInputs`). Not thread-safe: a solve writes the Parameters. The problem
-    data (gravity, exhaust velocity, target, glide slope) are Parameters too, so one compiled
-    problem serves any vehicle.
+    (see :class:`PlanInputs`). Not thread-safe: a solve writes the compiled data in place.
+    The problem data (gravity, exhaust velocity, target, glide slope) are Parameters too, so
+    one compiled problem serves any vehicle.
     """
 
     def __init__(self, nodes: int, *, soft: bool = False) -> None:
@@ -221,44 +326,80 @@ class FuelOptimalSocp:
                 r[n] == p["target"],
                 v[n] == 0.0,
             ]
-        self._vars = (r, v, z, u, s)
-        self._problem: cp.Problem = cvx.Problem(cvx.Minimize(objective), constraints)
-        if not self._problem.is_dpp():  # pragma: no cover - a construction error
+        problem: cp.Problem = cvx.Problem(cvx.Minimize(objective), constraints)
+        if not problem.is_dpp():  # pragma: no cover - a construction error
             raise RuntimeError("fuel-optimal SOCP is not DPP")
+        self._problem = problem  # kept to check against: a solve does not use it
+        self._variables = (r, v, z, u, s)
+        self._data = _ConicData(cvx, problem, p)
+        self._shapes = {name: param.shape for name, param in p.items()}
+        self._nonneg = frozenset(name for name, param in p.items() if param.is_nonneg())
+        self._vars = tuple(
+            (self._data.var_offset[var.id], var.size, var.shape) for var in (r, v, z, u, s)
+        )
+        clarabel = importlib.import_module("clarabel")
+        self._solver = clarabel.DefaultSolver
+        zero, nonneg, soc = self._data.dims
+        self._cones = (
+            ([clarabel.ZeroConeT(zero)] if zero else [])
+            + ([clarabel.NonnegativeConeT(nonneg)] if nonneg else [])
+            + [clarabel.SecondOrderConeT(d) for d in soc]
+        )
+        self._settings = clarabel.DefaultSettings()  # cvxpy's: the defaults, quiet
+        self._settings.verbose = False
 
     def solve(self, problem: GuidanceProblem, inputs: PlanInputs) -> PlanSolution:
         """Solve for ``inputs``; never raises on bad numbers or solver failure (see ``status``)."""
-        cvx = _cvxpy()
         n = self.nodes
         try:
-            self._set_parameters(problem, inputs)
+            pv = self._parameter_vector(problem, inputs)
         except ValueError as err:  # wrong shape, NaN, or a negative value for a nonneg Parameter
             return _unsolved(f"invalid_input: {err}", n, 0.0)
+        data = self._data
         try:
-            self._problem.solve(solver=cvx.CLARABEL, warm_start=False)
-        except (cvx.error.SolverError, ValueError, ArithmeticError) as err:
+            q, b = data.update(pv)
+            result = self._solver(data.P, q, data.A, b, self._cones, self._settings).solve()
+        except (ValueError, ArithmeticError) as err:
             return _unsolved(f"solver_error: {type(err).__name__}", n, 0.0)
-        status = str(self._problem.status)
-        stats = self._problem.solver_stats
-        solve_s = float(stats.solve_time) if stats is not None and stats.solve_time else 0.0
-        r, v, z, u, s = self._vars
-        if status not in SOLVED or r.value is None:
+        status = _CLARABEL_STATUS.get(str(result.status), "solver_error")
+        if status == "solver_error":
+            return _unsolved("solver_error: SolverError", n, 0.0)
+        solve_s = float(result.solve_time) if result.solve_time else 0.0
+        if status not in SOLVED or result.x is None:
             return _unsolved(status, n, solve_s)
+        x = np.asarray(result.x, dtype=float)
+        r, v, z, u, s = (
+            np.reshape(x[offset : offset + size], shape, order="F")
+            for offset, size, shape in self._vars
+        )
         L, T, Z = LENGTH_SCALE_M, TIME_SCALE_S, LOG_MASS_SCALE
         return PlanSolution(
-            status,
-            np.array(r.value, dtype=float) * L,
-            np.array(v.value, dtype=float) * (L / T),
-            np.array(z.value, dtype=float) * Z,
-            np.array(u.value, dtype=float) * (L / T**2),
-            np.array(s.value, dtype=float) * (L / T**2),
-            solve_s,
+            status, r * L, v * (L / T), z * Z, u * (L / T**2), s * (L / T**2), solve_s
         )
 
-    def _set_parameters(self, problem: GuidanceProblem, inputs: PlanInputs) -> None:
-        """Write ``inputs`` into the Parameters, in the scaled units the problem is built in."""
-        p = self._p
+    def _parameter_vector(self, problem: GuidanceProblem, inputs: PlanInputs) -> Array:
+        """``inputs`` in the scaled units the problem is built in, as the parameter vector.
+
+        Checked as cvxpy checks a Parameter's value, with its messages (the shape; not NaN;
+        nonneg to within :data:`NONNEG_TOLERANCE`), then every value for finiteness.
+        """
         n = self.nodes
+        values: dict[str, Array] = {}
+        sums: list[float] = []  # finite unless a value is not (or the sum overflows)
+
+        def put(name: str, value: Any) -> None:
+            arr = np.asarray(value, dtype=float)
+            if arr.shape != self._shapes[name]:
+                raise ValueError(f"Invalid dimensions {arr.shape} for Parameter value.")
+            total = float(arr.sum())
+            if name in self._nonneg:
+                if not arr.min() >= -NONNEG_TOLERANCE:  # NaN fails too
+                    raise ValueError("Parameter value must be nonnegative.")
+            elif math.isnan(total) and np.isnan(arr).any():
+                raise ValueError("Parameter value must be real.")
+            values[name] = arr
+            sums.append(total)
+
         L, T, Z = LENGTH_SCALE_M, TIME_SCALE_S, LOG_MASS_SCALE
         V, A = L / T, L / T**2
         h = float(inputs.interval_s) / T
@@ -266,32 +407,43 @@ class FuelOptimalSocp:
             problem.gravity_vector_m_s2[None, :]
             + np.broadcast_to(np.asarray(inputs.accel_m_s2, dtype=float), (n, 2))
         ) / A
-        p["r0"].value = np.asarray(inputs.r0_m, dtype=float) / L
-        p["v0"].value = np.asarray(inputs.v0_m_s, dtype=float) / V
-        p["h"].value = h
-        p["h2"].value = 0.5 * h * h
-        p["h_c"].value = float(inputs.interval_s) * A / (problem.exhaust_velocity_m_s * Z)
-        p["dv_ext"].value = h * external
-        p["dr_ext"].value = 0.5 * h * h * external
-        p["target"].value = problem.target_m / L
-        p["tan"].value = problem.tan_glide_slope
+        put("r0", np.asarray(inputs.r0_m, dtype=float) / L)
+        put("v0", np.asarray(inputs.v0_m_s, dtype=float) / V)
+        put("h", h)
+        put("h2", 0.5 * h * h)
+        put("h_c", float(inputs.interval_s) * A / (problem.exhaust_velocity_m_s * Z))
+        put("dv_ext", h * external)
+        put("dr_ext", 0.5 * h * h * external)
+        put("target", problem.target_m / L)
+        put("tan", problem.tan_glide_slope)
         margin = np.broadcast_to(np.asarray(inputs.cone_margin_m, dtype=float), (n,))
-        p["cone_offset"].value = (problem.tan_glide_slope * problem.zf_m + margin) / L
+        put("cone_offset", (problem.tan_glide_slope * problem.zf_m + margin) / L)
         box_a = np.asarray(inputs.box_a, dtype=float) * (Z / A)
         box_b = np.asarray(inputs.box_b, dtype=float) / A
-        p["ax"].value, p["az"].value = box_a[0], box_a[1]
-        p["bx"].value, p["bz"].value = box_b[0], box_b[1]
-        p["z_min"].value = np.asarray(inputs.z_min, dtype=float) / Z
+        ax, az = box_a[0], box_a[1]
+        put("ax", ax)
+        put("az", az)
+        bx, bz = box_b[0], box_b[1]
+        put("bx", bx)
+        put("bz", bz)
+        put("z_min", np.asarray(inputs.z_min, dtype=float) / Z)
         fuel_per_unit_kg = Z * float(inputs.mass0_kg)
-        p["w_r"].value = inputs.miss_penalty_kg_per_m * L / fuel_per_unit_kg
-        p["w_v"].value = inputs.miss_penalty_kg_per_m_s * V / fuel_per_unit_kg
-        p["w_q"].value = inputs.headroom_penalty_kg_per_m_s * V * h / fuel_per_unit_kg
-        p["q_max"].value = np.broadcast_to(
-            np.asarray(inputs.headroom_z_m_s2, dtype=float) / A, (n,)
+        put("w_r", inputs.miss_penalty_kg_per_m * L / fuel_per_unit_kg)
+        put("w_v", inputs.miss_penalty_kg_per_m_s * V / fuel_per_unit_kg)
+        put("w_q", inputs.headroom_penalty_kg_per_m_s * V * h / fuel_per_unit_kg)
+        put(
+            "q_max",
+            np.broadcast_to(np.asarray(inputs.headroom_z_m_s2, dtype=float) / A, (n,)),
         )
-        for name, param in p.items():
-            if not np.all(np.isfinite(param.value)):
-                raise ValueError(f"parameter {name} is not finite")
+        if not all(math.isfinite(total) for total in sums):
+            for name in self._shapes:
+                if not np.all(np.isfinite(values[name])):
+                    raise ValueError(f"parameter {name} is not finite")
+        pv = np.zeros(self._data.size)
+        for slot in self._data.slots:
+            pv[slot.start : slot.stop] = values[slot.name].ravel(order="F")
+        pv[self._data.constant] = 1.0
+        return pv
 
 
 def _unsolved(status: str, n: int, solve_s: float) -> PlanSolution:

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
+Mask = NDArray[np.bool_]
 
 
 @dataclass(frozen=True)
@@ -68,11 +69,12 @@ class StepInfo:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def time_to_go_s(problem: GuidanceProblem, t_s: float, floor_s: float) -> float:
-    """t_go = tf - t, floored so the time-to-go features stay finite at touchdown."""
-    return max(problem.tf_s - t_s, floor_s)
-
-
-def clip_symmetric(value: float, limit: float) -> float:
-    """np.clip(value, -limit, limit) for one float (a NaN stays NaN)."""
-    return -limit if value < -limit else (limit if value > limit else value)
+def time_to_go_s(problem: Any, t_s: Any, floor_s: float) -> Any:
+    """t_go = tf - t, floored so the time-to-go features stay finite at touchdown: Python's
+    ``max`` per element (a ``GuidanceProblem`` and a float, or the batches' arrays)."""
+    t_go = problem.tf_s - t_s
+    if isinstance(t_go, np.ndarray) and floor_s != 0.0 and floor_s == floor_s:
+        # np.maximum is that comparison for a floor that is not a zero (whose sign is where
+        # the two differ) and not NaN; a NaN t_go stays NaN either way
+        return np.maximum(t_go, floor_s)
+    return np.where(floor_s > t_go, floor_s, t_go)

@@ -37,7 +37,7 @@ def test_a_coast_reaches_the_gate_and_its_burn_lands_at_tf(
 ) -> None:
     obs, t_go, kappa = case
     gate = braking_gate(obs, PROBLEM, t_go, kappa)
-    if gate is None:
+    if not gate.valid:
         return
     tau, t_gate = gate.burn_s, gate.t_go_s
     assert 0.0 < tau < t_go
@@ -61,14 +61,14 @@ def test_no_gate_when_the_burn_cannot_stop_the_fall() -> None:
     """From 1500 m with 50 s to go, a burn of 0.55 F_z,max at full mass leaves no coast
     (the root is complex); 0.65 does."""
     obs = Observation(0.0, np.array([0.0, 1500.0]), np.array([0.0, -75.0]), 56000.0)
-    assert braking_gate(obs, PROBLEM, 50.0, 0.55) is None
-    assert braking_gate(obs, PROBLEM, 50.0, 0.65) is not None
+    assert not braking_gate(obs, PROBLEM, 50.0, 0.55).valid
+    assert braking_gate(obs, PROBLEM, 50.0, 0.65).valid
 
 
 def test_zero_effort_errors_vanish_on_the_coast_to_the_gate() -> None:
     obs = Observation(0.0, np.array([900.0, 1400.0]), np.array([60.0, -70.0]), 54000.0)
     gate = braking_gate(obs, PROBLEM, 45.0, 0.65)
-    assert gate is not None
+    assert gate.valid
     T = gate.t_go_s
     # the state from which zero thrust arrives at the gate: the gate flown backwards in free fall
     v = np.array([gate.vx_m_s, gate.vz_m_s + G0 * T])
@@ -100,7 +100,7 @@ def test_critic_aims_at_the_gate_then_the_target_and_learns_only_then(
     phases, weights = [], []
     while not lander.done:
         state, force, info = law.step(state, obs, PROBLEM)
-        phases.append(state.braking)
+        phases.append(bool(state.braking[0]))  # a batch of one vehicle
         assert info.weights is not None
         weights.append(info.weights)
         lander.step(force, info.weights)

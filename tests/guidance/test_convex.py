@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from service.guidance import make_law
-from service.guidance.convex import Convex, ConvexState
+from service.guidance.convex import Convex, ConvexState, ConvexStates
 from service.guidance.problem import Observation
 from sim_vehicle.closed_loop import fly, guidance_problem, ic_rng
 from sim_vehicle.reference import solve_reference
@@ -69,12 +69,13 @@ def test_bad_input_and_failed_replan_fall_back_without_raising() -> None:
     state, _, info = law.step(state, good, PROBLEM)
     assert info.extra["mode"] == "plan"
     assert info.extra["replanned"]
-    assert isinstance(state, ConvexState)
-    assert state.plan is not None
+    assert isinstance(state, ConvexStates)
+    assert isinstance(state.rows[0], ConvexState)
+    assert state.rows[0].plan is not None
 
     nan_obs = Observation(0.1, np.array([math.nan, 1500.0]), good.v_m_s, WET)
     same, force, info = law.step(state, nan_obs, PROBLEM)
-    assert same is state
+    assert same.rows[0] is state.rows[0]
     assert info.extra["mode"] == "rejected-input"
     assert _in_box(force)
 
@@ -102,9 +103,10 @@ def test_step_is_deterministic() -> None:
     a = law.step(law.reset(PROBLEM, obs), obs, PROBLEM)
     b = law.step(law.reset(PROBLEM, obs), obs, PROBLEM)
     assert np.array_equal(a[1], b[1])
-    assert a[0].plan is not None
-    assert b[0].plan is not None
-    assert np.array_equal(a[0].plan.u_m_s2, b[0].plan.u_m_s2)
+    plan_a, plan_b = a[0].rows[0].plan, b[0].rows[0].plan
+    assert plan_a is not None
+    assert plan_b is not None
+    assert np.array_equal(plan_a.u_m_s2, plan_b.u_m_s2)
     # Everything but the solver's own timing is reproducible.
     assert {k: v for k, v in a[2].extra.items() if k != "solve_s"} == {
         k: v for k, v in b[2].extra.items() if k != "solve_s"

@@ -68,6 +68,13 @@ def test_quick_bench_writes_every_section(tmp_path: Path) -> None:
         (echo,) = capacity["floor"][transport]
         assert echo["n"] == 5
         assert echo["answered_fraction"] > 0.9, echo
+        at = capacity if transport == "zenoh" else udp
+        floor = at["capacity_floor"]  # the bare echo at the capacity N, in the same run
+        assert floor["n"] == (at["capacity"] or 5)
+        assert floor["transport"] == transport
+        assert floor["unanswered_fraction"] < 0.1, floor
+    large = sections["lockstep"]["large_fleet"]
+    assert large["vehicles"] == 4
     assert sections["faults"]["summary"] == {
         "grid": {
             "cells": 2,

@@ -12,12 +12,15 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from lab.capacity import (
     MAX_VEHICLES,
     CapacityConfig,
+    Replay,
     loaded_service,
+    measure_floor_n,
     measure_n,
     passes,
     search,
@@ -25,8 +28,20 @@ from lab.capacity import (
     summarize,
     vehicle_ids,
 )
+from lab.scripted_vehicle import (
+    AnswerCheck,
+    FrameStamper,
+    FrameTemplate,
+    recorded_descent,
+    signing_units,
+)
 from lab.transport_floor import FloorConfig, measure_floor
+from protocol.codec import Codec, split_frames
+from protocol.dialect.generated import pdg as mav
 from protocol.fleet_link import Transport
+from protocol.links import SERVICE_SYSTEM_ID
+from protocol.messages import Command, CommandAck, CommandResult, Heartbeat, Message, Setpoint
+from protocol.signing import Signing, generate_key, parse_key
 
 
 def test_every_vehicle_is_its_own_source_and_signing_stream() -> None:
@@ -89,6 +104,8 @@ def test_generator_handshakes_and_every_state_is_answered(transport: Transport) 
     assert expected <= set(result)
     assert result["decode_rejections"] == {}
     assert result["service_errors"] == {}
+    assert result["generator_rejected"] == 0
+    assert result["generator_us_per_state"] > 0.0
 
 
 @pytest.mark.timeout(120)
@@ -129,3 +146,69 @@ def test_transport_floor_echoes_every_state_and_charges_the_echo(transport: Tran
     assert row["answered_fraction"] == pytest.approx(1.0, abs=0.02)  # window edges only
     assert row["echo_cpu"] > 0.0
     assert row["us_per_state"] > 0.0
+
+
+@pytest.mark.parametrize("signed", [True, False])
+def test_stamped_frames_are_the_codecs_byte_for_byte(signed: bool) -> None:
+    """A replayed vehicle's frames, made once and stamped per send, are the bytes its own Codec
+    sends for the same messages in the same order: sequence numbers, source, signing link id
+    and timestamps (monotonic even when the clock steps back), CRC and signature."""
+    key = parse_key(generate_key())
+    wall = [1.8e9]
+    signing = Signing(key, 7, clock=lambda: wall[0]) if signed else None
+    codec = Codec(7, 2, signing)
+    stamper = FrameStamper(7, 2, key if signed else None, 7)
+    replay = Replay.of_recorded_descent()
+    states = recorded_descent().states
+    ack = CommandAck(Command.MISSION_START, CommandResult.ACCEPTED)
+    script: list[tuple[Message, tuple[FrameTemplate, ...], int]] = [
+        (Heartbeat(is_guidance=False, active=False), replay.heartbeat_idle, 0),
+        (recorded_descent().announcement, replay.announcement, 0),
+        (ack, replay.ack, SERVICE_SYSTEM_ID),
+    ]
+    script += [(states[k], replay.states[k], 0) for k in range(0, 300, 7)]
+    script += [(Heartbeat(is_guidance=False, active=True), replay.heartbeat_active, 0)]
+    for step, (message, templates, target) in enumerate(script * 6):  # seq wraps past 255
+        wall[0] += -0.5 if step % 5 == 4 else 0.01
+        expected = b"".join(codec.encode(message, target_system=target))
+        assert stamper.payload(templates, signing_units(wall[0])) == expected, step
+
+
+def test_an_answer_is_taken_only_whole_well_formed_and_signed() -> None:
+    key = parse_key(generate_key())
+    service = Codec(SERVICE_SYSTEM_ID, 191, Signing(key, 0))
+    setpoint = Setpoint(12.3, np.array([1.0e5, 2.5e6]))
+    (frame,) = service.encode(setpoint, target_system=4)
+    check = AnswerCheck(key, frozenset({mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED}))
+    assert check.stamp(frame) == 12300
+    assert AnswerCheck(None, check.msg_ids).stamp(frame) == 12300
+    flipped = bytearray(frame)
+    flipped[14] ^= 1
+    assert check.stamp(bytes(flipped)) is None  # bad CRC
+    assert check.stamp(frame[:-1]) is None
+    assert AnswerCheck(parse_key(generate_key()), check.msg_ids).stamp(frame) is None
+    (unsigned,) = Codec(SERVICE_SYSTEM_ID, 191).encode(setpoint, target_system=4)
+    assert check.stamp(unsigned) is None
+    assert AnswerCheck(None, check.msg_ids).stamp(unsigned) == 12300
+    state_frames = split_frames(
+        b"".join(Codec(4, 1, Signing(key, 4)).encode(recorded_descent().states[3]))
+    )
+    assert check.stamp(state_frames[0]) is None  # not an answer of this kind
+    echo = AnswerCheck(key, frozenset({mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED}))
+    assert echo.stamp(state_frames[0]) == 300
+    assert echo.stamp(state_frames[1]) is None
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize("transport", ["zenoh", "udp"])
+def test_the_floor_echo_answers_every_state_with_itself(transport: Transport) -> None:
+    """The generator against the bare echo of its transport (lab.raw_baselines): no
+    handshake, each state's answer is the state sent back, checked and timed."""
+    row = measure_floor_n(5, CapacityConfig(window_s=2.0, warmup_s=1.0, transport=transport))
+    assert row["echo"] == {"zenoh": "zenoh-fanout", "udp": "udp"}[transport]
+    assert row["states"] >= 5 * 15
+    assert row["unanswered_fraction"] == 0.0
+    assert row["generator_rejected"] == 0
+    assert 0.0 < row["p50_ms"] <= row["p99_ms"]
+    assert row["echo_cpu"] > 0.0
+    assert row["generator_us_per_state"] > 0.0

@@ -13,6 +13,7 @@ from protocol.errors import DecodeError
 from protocol.messages import Heartbeat, Setpoint, StatusText, VehicleState
 from protocol.signing import Signing
 from tests.protocol.conftest import raw_setpoint
+from tests.protocol.pymavlink_reference import Rejected, reference_decode
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -229,24 +230,20 @@ def test_ground_tool_messages_decode_to_other() -> None:
     assert isinstance(gcs.decode(vehicle.encode_sys_status()).message, Other)
 
 
-# --- the setpoint fast path decodes what pymavlink's generic decode does ----------------------
+# --- the setpoint decodes as pymavlink's generic decode reads it -------------------------------
 
 SETPOINT_TYPE = mav.MAVLink_set_position_target_local_ned_message
 F32 = st.one_of(st.just(0.0), st.floats(width=32, allow_nan=True, allow_infinity=True))
 
 
-def test_setpoint_message_has_no_array_fields() -> None:
-    """``_scalar_message`` maps wire order to declared order field by field: no arrays."""
-    assert sum(SETPOINT_TYPE.lengths) == len(SETPOINT_TYPE.lengths)
-
-
-def _domain_or_reason(codec: Codec, frame: bytes, *, generic: bool) -> object:
+def _domain_or_reason(frame: bytes, *, generic: bool) -> object:
+    if generic:  # pymavlink's decode, then the conversion the codec made of its message
+        try:
+            return reference_decode(frame, *VEHICLE).message
+        except Rejected as rejected:
+            return rejected.reason
     try:
-        if generic:  # pymavlink's decode, then the codec's own checks and conversion
-            msg = codec._parser.decode(bytearray(frame))
-            codec._check_addressed_to_me(msg)
-            return codec._to_domain(msg, SETPOINT_TYPE.id)
-        return codec.decode(frame).message
+        return Codec(*VEHICLE).decode(frame).message
     except DecodeError as err:
         return err.reason
 
@@ -260,7 +257,7 @@ def _domain_or_reason(codec: Codec, frame: bytes, *, generic: bool) -> object:
     frame_id=st.sampled_from([mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_NED]),
     zero_tail=st.booleans(),
 )
-def test_setpoint_fast_path_matches_pymavlink_decode(
+def test_setpoint_decode_matches_pymavlink_decode(
     time_boot_ms: int,
     fields: list[float],
     type_mask: int,
@@ -274,8 +271,8 @@ def test_setpoint_fast_path_matches_pymavlink_decode(
     sender = mav.MAVLink(None, srcSystem=GUIDANCE[0], srcComponent=GUIDANCE[1])
     msg = SETPOINT_TYPE(time_boot_ms, *target, frame_id, type_mask, *fields)
     frame = bytes(msg.pack(sender))
-    fast = _domain_or_reason(Codec(*VEHICLE), frame, generic=False)
-    generic = _domain_or_reason(Codec(*VEHICLE), frame, generic=True)
+    fast = _domain_or_reason(frame, generic=False)
+    generic = _domain_or_reason(frame, generic=True)
     if isinstance(fast, Setpoint) and isinstance(generic, Setpoint):
         assert (fast.time_s, fast.kind) == (generic.time_s, generic.kind)
         np.testing.assert_array_equal(fast.value, generic.value)

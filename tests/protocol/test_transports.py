@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -14,7 +15,7 @@ from protocol import keys
 from protocol.codec import Assembler, Codec
 from protocol.errors import TransportClosed, TransportTimeout
 from protocol.messages import Setpoint, VehicleState
-from protocol.transport import MemoryBus, Transport
+from protocol.transport import BoundedInbox, Datagram, MemoryBus, Transport
 from protocol.udp_transport import UdpServiceTransport, UdpVehicleTransport, parse_peer
 from protocol.zenoh_transport import (
     SERVICE_PEER,
@@ -127,8 +128,8 @@ def test_one_fleet_inbox_feeds_every_vehicle_of_a_process(port: int) -> None:
             service.send(f"for {name}".encode(), name)
         handed, deadline = 0, time.monotonic() + TIMEOUT_S
         while handed + inbox.foreign < 3 and time.monotonic() < deadline:
+            inbox.wait(deadline - time.monotonic())  # no polling: woken by the next arrival
             handed += inbox.pump()
-            time.sleep(0.001)
         assert (handed, inbox.foreign) == (2, 1)
         for vehicle, payload in ((one, b"for lander1"), (two, b"for lander2")):
             datagram = vehicle.recv(0.0)
@@ -192,3 +193,191 @@ def test_zenoh_config_is_validated() -> None:
         ZenohConfig(listen="tcp/127.0.0.1:1")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="exactly one"):
         ZenohVehicleTransport(None, "lander1")
+
+
+# --- batches, wake-ups, matching, closing -----------------------------------------------------
+
+
+def test_bounded_inbox_drops_the_oldest_and_takes_in_batches() -> None:
+    inbox = BoundedInbox(capacity=3)
+    for i in range(5):
+        inbox.put(Datagram("p", bytes([i])))
+    assert inbox.dropped == 2
+    assert [d.payload for d in inbox.get_many(0.0, 2)] == [b"\x02", b"\x03"]
+    assert [d.payload for d in inbox.get_many(0.0, 10)] == [b"\x04"]
+    assert inbox.get_many(0.01, 10) == []
+    with pytest.raises(TransportTimeout):
+        inbox.get(0.0)
+
+
+def test_bounded_inbox_wakes_a_waiting_reader() -> None:
+    inbox = BoundedInbox()
+    got: list[list[Datagram]] = []
+    reader = threading.Thread(target=lambda: got.append(inbox.get_many(TIMEOUT_S, 10)))
+    reader.start()
+    inbox.put(Datagram("p", b"x"))
+    reader.join(TIMEOUT_S)
+    assert [[d.payload for d in batch] for batch in got] == [[b"x"]]
+
+
+def test_memory_and_udp_recv_many() -> None:
+    bus = MemoryBus()
+    with bus.endpoint(MemoryBus.SERVICE) as service, bus.endpoint("lander1") as vehicle:
+        for i in range(4):
+            vehicle.send(bytes([i]))
+        assert [d.payload for d in service.recv_many(TIMEOUT_S, 3)] == [b"\x00", b"\x01", b"\x02"]
+        assert [d.peer for d in service.recv_many(0.0, 3)] == ["lander1"]
+        assert service.recv_many(0.01, 3) == []
+    with (
+        UdpServiceTransport(("127.0.0.1", 0)) as udp,
+        UdpVehicleTransport(("127.0.0.1", 0), udp.local_address) as sender,
+    ):
+        for i in range(5):
+            sender.send(bytes([i]))
+        taken: list[Datagram] = []
+        while len(taken) < 5:
+            batch = udp.recv_many(TIMEOUT_S, 3)
+            assert 1 <= len(batch) <= 3
+            taken += batch
+        assert [d.payload for d in taken] == [bytes([i]) for i in range(5)]
+        assert udp.recv_many(0.01, 3) == []
+    with pytest.raises(TransportClosed):
+        udp.recv_many(0.0, 1)
+
+
+def test_zenoh_recv_many_keeps_the_order_across_wake_ups(port: int) -> None:
+    """Bursts with pauses between them: the reader is armed in each pause and hands over the
+    first sample of the next burst; every payload comes once, in the order sent."""
+    with (
+        ZenohServiceTransport(ZenohConfig.embedded_service(port)) as service,
+        ZenohVehicleTransport(ZenohConfig.embedded_vehicle(port), "lander1") as vehicle,
+    ):
+        vehicle.wait_matched(TIMEOUT_S)
+        sent = [i.to_bytes(4, "big") for i in range(300)]
+        got: list[bytes] = []
+        for burst in range(0, 300, 50):
+            for payload in sent[burst : burst + 50]:
+                vehicle.send(payload)
+            while len(got) < burst + 50:
+                batch = service.recv_many(TIMEOUT_S, 7)
+                assert batch, "timed out"
+                assert all(d.peer == "lander1" for d in batch)
+                got += [d.payload for d in batch]
+            assert service.recv_many(0.01, 7) == []  # empty: the reader is armed again
+        assert got == sent
+
+
+def test_zenoh_recv_and_recv_many_take_turns(port: int) -> None:
+    with (
+        ZenohServiceTransport(ZenohConfig.embedded_service(port)) as service,
+        ZenohVehicleTransport(ZenohConfig.embedded_vehicle(port), "lander2") as vehicle,
+    ):
+        vehicle.wait_matched(TIMEOUT_S)
+        for i in range(6):
+            vehicle.send(bytes([i]))
+        got = [service.recv(TIMEOUT_S).payload]
+        while len(got) < 6:
+            got += [d.payload for d in service.recv_many(TIMEOUT_S, 2)]
+        assert got == [bytes([i]) for i in range(6)]
+        with pytest.raises(TransportTimeout):
+            service.recv(0.0)
+        service.send(b"a", "lander2")
+        service.send(b"b", "lander2")
+        answers: list[bytes] = []
+        while len(answers) < 2:
+            answers += [d.payload for d in vehicle.recv_many(TIMEOUT_S, 10)]
+        assert answers == [b"a", b"b"]
+
+
+def test_zenoh_service_wakes_a_waiting_recv_many(port: int) -> None:
+    with (
+        ZenohServiceTransport(ZenohConfig.embedded_service(port)) as service,
+        ZenohVehicleTransport(ZenohConfig.embedded_vehicle(port), "lander3") as vehicle,
+    ):
+        vehicle.wait_matched(TIMEOUT_S)
+        assert service.recv_many(0.0, 1) == []  # arms the reader
+        got: list[list[Datagram]] = []
+        waiting = threading.Thread(target=lambda: got.append(service.recv_many(TIMEOUT_S, 5)))
+        waiting.start()
+        vehicle.send(b"wake")
+        waiting.join(TIMEOUT_S + 1.0)
+        assert [[d.payload for d in batch] for batch in got] == [[b"wake"]]
+
+
+def test_closing_the_service_ends_a_waiting_recv(port: int) -> None:
+    service = ZenohServiceTransport(ZenohConfig.embedded_service(port))
+    outcome: list[str] = []
+
+    def wait() -> None:
+        try:
+            service.recv_many(TIMEOUT_S, 5)
+            outcome.append("returned")
+        except TransportClosed:
+            outcome.append("closed")
+
+    waiting = threading.Thread(target=wait)
+    waiting.start()
+    time.sleep(0.05)  # let it wait (either way the outcome below holds)
+    service.close()
+    waiting.join(TIMEOUT_S)
+    assert not waiting.is_alive()
+    assert outcome in (["closed"], ["returned"])
+    with pytest.raises(TransportClosed):
+        service.recv_many(0.0, 1)
+
+
+def test_an_endpoint_on_a_session_closed_under_it_reports_closed(port: int) -> None:
+    session = open_session(ZenohConfig(mode="peer", listen=(f"tcp/127.0.0.1:{port}",)))
+    service = ZenohServiceTransport(None, session=session)
+    try:
+        assert service.recv_many(0.0, 1) == []
+        session.close()
+        service._reader._thread.join(TIMEOUT_S)  # its helper sees the channel close
+        with pytest.raises(TransportClosed):
+            service.recv_many(0.05, 1)
+    finally:
+        service.close()
+        session.close()
+
+
+def test_wait_matched_waits_for_the_other_side(port: int) -> None:
+    with ZenohServiceTransport(ZenohConfig.embedded_service(port)) as service:
+        with pytest.raises(TransportTimeout):
+            service.wait_matched(0.2, "lander5")  # no such vehicle yet
+        with ZenohVehicleTransport(ZenohConfig.embedded_vehicle(port), "lander5") as vehicle:
+            vehicle.wait_matched(TIMEOUT_S)
+            service.wait_matched(TIMEOUT_S, "lander5")
+            with pytest.raises(TransportTimeout):
+                service.wait_matched(0.2, "lander6")
+    with (
+        open_session(ZenohConfig(mode="peer", listen=(f"tcp/127.0.0.1:{port}",))) as session,
+        ZenohVehicleTransport(None, "lander7", session=session, subscribe=False) as alone,
+        pytest.raises(TransportTimeout),
+    ):
+        alone.wait_matched(0.2)  # nobody hears pdg/lander7/mavlink/out
+
+
+def test_fleet_inbox_notifies_and_waits_instead_of_polling(port: int) -> None:
+    with (
+        ZenohServiceTransport(ZenohConfig.embedded_service(port)) as service,
+        open_session(ZenohConfig.embedded_vehicle(port)) as session,
+        ZenohFleetInbox(session) as inbox,
+        ZenohVehicleTransport(None, "lander1", session=session, subscribe=False) as one,
+    ):
+        inbox.register(one)
+        woken = threading.Event()
+        inbox.set_notify(woken.set)
+        service.wait_matched(TIMEOUT_S, "lander1")
+        assert inbox.pump() == 0  # nothing yet: the next arrival notifies
+        assert not inbox.wait(0.01)
+        service.send(b"first", "lander1")
+        assert woken.wait(TIMEOUT_S)
+        assert inbox.wait(0.0)
+        assert inbox.pump() == 1
+        assert one.recv(0.0).payload == b"first"
+        woken.clear()
+        service.send(b"second", "lander1")
+        assert inbox.wait(TIMEOUT_S)
+        assert woken.wait(TIMEOUT_S)
+        assert [(n, p) for n, p in inbox.drain()] == [("lander1", b"second")]
+        inbox.set_notify(None)

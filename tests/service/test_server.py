@@ -4,11 +4,13 @@ the rejection of bad input, counted by reason, with no setpoint from a rejected 
 from __future__ import annotations
 
 import math
+from collections import Counter
+from typing import Any
 
 import numpy as np
 import pytest
 
-from protocol.codec import Codec
+from protocol.codec import Codec, wire_float32, wire_state
 from protocol.errors import TransportTimeout
 from protocol.link import MavlinkLink
 from protocol.messages import (
@@ -22,7 +24,10 @@ from protocol.messages import (
     VehicleState,
 )
 from protocol.transport import MemoryBus
-from service.config import ServiceConfig
+from service.announcement import problem_of
+from service.config import LawRule, ServiceConfig
+from service.guidance import make_law
+from service.guidance.problem import Observation
 from service.server import GuidanceServer
 from sim_vehicle.announcement import announcement_of
 from sim_vehicle.scenario import load_scenario
@@ -150,13 +155,10 @@ def test_a_service_that_fell_behind_answers_the_freshest_state_only(started: Rig
     for k in range(3):  # three states of one vehicle queued before the service looks
         started.vehicle.send(state(0.1 * k))
     started.vehicle.send(state(0.05, rx=5.0))  # arrival order does not matter: the newest wins
-    batch = started.server._receive_batch(0.0)
+    batch = started.server.link.recv_many(0.0)
     assert len(batch) == 4
-    kept = started.server._superseding(batch)
-    assert [rx.message.time_s for rx in kept] == [0.2]  # type: ignore[union-attr]
+    started.server.tick(batch)
     assert started.server.peers[started.vehicle_name].superseded == 3
-    for rx in kept:
-        started.server.handle(rx)
     (setpoint,) = [m for m in started.inbox() if isinstance(m, Setpoint)]
     assert setpoint.time_s == 0.2
     assert started.server.stats().superseded == 3
@@ -182,8 +184,7 @@ def test_heartbeats_keep_one_period_each_and_are_spread_over_it() -> None:
     vehicles = [MavlinkLink(bus.endpoint(f"v{i}"), Codec(1 + i, 1)) for i in range(n)]
     for v in vehicles:  # all discovered in one batch, as after a service restart
         v.send(ANNOUNCEMENT)
-    for rx in server._receive_batch(0.0):
-        server.handle(rx)
+    server.tick(server.link.recv_many(0.0))
 
     def heartbeats(v: MavlinkLink) -> int:
         count = 0
@@ -201,3 +202,54 @@ def test_heartbeats_keep_one_period_each_and_are_spread_over_it() -> None:
     assert sum(sent_per_tick[:100]) == n  # each vehicle's first within one period
     assert sum(sent_per_tick) == 3 * n  # then one per period each
     assert max(sent_per_tick) <= 2  # spread: 50 vehicles over 100 ticks
+
+
+@pytest.mark.timeout(60)
+def test_one_tick_answers_a_fleet_with_one_step_per_law_each_as_if_alone() -> None:
+    """Ten vehicles on two laws (by config rule), their states taken in one tick: one
+    ``step_many`` per law, and each setpoint equal to the law stepped on that vehicle alone."""
+    bus = MemoryBus()
+    config = ServiceConfig(default_law="zemzev", rules=(LawRule("odd-*", "critic-cone", {}),))
+    server = GuidanceServer(config, MavlinkLink(bus.endpoint(bus.SERVICE), Codec(250, 191)))
+    names = [f"{'odd' if i % 2 else 'even'}-{i}" for i in range(10)]
+    links = {n: MavlinkLink(bus.endpoint(n), Codec(1 + i, 1)) for i, n in enumerate(names)}
+    for link in links.values():
+        link.send(ANNOUNCEMENT)
+    server.tick(server.link.recv_many(0.0))
+    calls: Counter[str] = Counter()
+    for group in server._groups.values():
+        step_many = group.law.step_many
+
+        def counted(*args: Any, _many: Any = step_many, _name: str = group.law.name) -> Any:
+            calls[_name] += 1
+            return _many(*args)
+
+        object.__setattr__(group.law, "step_many", counted)
+    alone = {n: make_law("critic-cone" if n.startswith("odd") else "zemzev") for n in names}
+    law_states: dict[str, Any] = {}
+    problem = problem_of(ANNOUNCEMENT)
+    for k in range(3):
+        sent = {}
+        for i, (name, link) in enumerate(links.items()):
+            sent[name] = state(0.1 * k, rx=-1000.0 + 200.0 * i, rz=1500.0 - 10.0 * k)
+            link.send(sent[name])
+        server.tick(server.link.recv_many(0.0))
+        for name, link in links.items():
+            st = wire_state(sent[name])
+            obs = Observation(st.time_s, st.r_m, st.v_m_s, st.mass_kg)
+            if name not in law_states:
+                law_states[name] = alone[name].reset(problem, obs)
+            law_states[name], force, _ = alone[name].step(law_states[name], obs, problem)
+            (setpoint,) = setpoints([m for m in drain(link) if isinstance(m, Setpoint)])
+            assert setpoint.time_s == st.time_s
+            np.testing.assert_array_equal(setpoint.value, wire_float32(force))
+    assert calls == {"zemzev": 3, "critic-cone": 3}
+
+
+def drain(link: MavlinkLink) -> list[object]:
+    out = []
+    while True:
+        try:
+            out.append(link.recv(0.0).message)
+        except TransportTimeout:
+            return out

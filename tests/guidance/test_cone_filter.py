@@ -1,0 +1,73 @@
+"""The cone filter's projection: inside the box, on the constraint where it can be met, the
+best corner where it cannot; one vehicle's answer is its row of any batch."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from service.guidance.batch import ObservationBatch, ProblemBatch
+from service.guidance.cone_filter import ConeFilter, project_to_box_halfplane
+from service.guidance.problem import GuidanceProblem, Observation
+from sim_vehicle.closed_loop import guidance_problem
+from sim_vehicle.scenario import load_scenario
+
+_SCENARIO = load_scenario()
+PROBLEM: GuidanceProblem = guidance_problem(_SCENARIO.vehicle, _SCENARIO.mission)
+FMAX = PROBLEM.thrust_max_n
+
+observations = st.builds(
+    lambda t, rx, rz, vx, vz, m: Observation(t, np.array([rx, rz]), np.array([vx, vz]), m),
+    st.floats(0.0, PROBLEM.tf_s),
+    st.floats(-3e3, 3e3),
+    st.floats(-50.0, 3e3),
+    st.floats(-300.0, 300.0),
+    st.floats(-300.0, 300.0),
+    st.floats(PROBLEM.dry_mass_kg, _SCENARIO.vehicle.wet_mass_kg),
+)
+forces = st.tuples(st.floats(-4e6, 4e6), st.floats(-4e6, 4e6)).map(np.array)
+disturbances = st.tuples(st.floats(-2.0, 2.0), st.floats(-2.0, 2.0)).map(np.array)
+
+
+@settings(max_examples=300, deadline=None)
+@given(obs=observations, d=disturbances, u0=forces, slack=st.sampled_from([0.25, 0.0, 50.0]))
+def test_projection_is_in_the_box_and_meets_the_constraint_or_gives_the_corner(
+    obs: Observation, d: np.ndarray, u0: np.ndarray, slack: float
+) -> None:
+    cone = ConeFilter(slack_m=slack)
+    c, b, _ = cone.constraint(obs, PROBLEM, d)
+    for target in (b, 0.5 * b, -b, float(np.dot(c, np.clip(u0, -FMAX, FMAX)))):
+        (u,), (feasible,) = project_to_box_halfplane(
+            u0[None], c[None], np.array([target]), FMAX[None]
+        )
+        assert np.all(np.abs(u) <= FMAX)
+        if feasible:
+            assert float(np.dot(c, u)) >= target - 1e-9 * (abs(target) + float(np.abs(c) @ FMAX))
+        else:
+            np.testing.assert_array_equal(u, np.sign(c * FMAX) * FMAX)
+    guarded, changed = cone.guard(u0, obs, PROBLEM, d)
+    (u,), _ = project_to_box_halfplane(u0[None], c[None], np.array([b]), FMAX[None])
+    np.testing.assert_array_equal(guarded, u)
+    assert changed == bool(np.any(u != u0))
+
+
+@settings(max_examples=50, deadline=None)
+@given(rows=st.lists(st.tuples(observations, disturbances, forces), min_size=2, max_size=12))
+def test_each_row_of_a_batch_is_the_vehicle_alone(rows: list) -> None:
+    cone = ConeFilter()
+    obs = ObservationBatch.of([o for o, _, _ in rows])
+    problems = ProblemBatch.of([PROBLEM] * len(rows))
+    d = np.array([x for _, x, _ in rows])
+    u0 = np.clip(np.array([u for _, _, u in rows]), -FMAX, FMAX)
+    c, b, h = cone.constraint_many(obs, problems, d)
+    u, feasible = project_to_box_halfplane(u0, c, b, problems.thrust_max_n)
+    for i, (o, di, ui) in enumerate(rows):
+        ci, bi, hi = cone.constraint(o, PROBLEM, di)
+        np.testing.assert_array_equal(ci, c[i])
+        assert (bi, hi) == (b[i], h[i])
+        (alone,), (ok,) = project_to_box_halfplane(
+            np.clip(ui, -FMAX, FMAX)[None], ci[None], np.array([bi]), FMAX[None]
+        )
+        np.testing.assert_array_equal(alone, u[i])
+        assert ok == feasible[i]
