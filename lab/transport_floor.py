@@ -2,7 +2,7 @@
 
 A service that decodes nothing and runs no law still takes one sample in and sends one out per
 state. This holds the service's own endpoint
-(:class:`~protocol.zenoh_transport.ZenohServiceTransport`, with its publisher per vehicle, or
+(:class:`~protocol.zenoh_transport.ZenohServiceTransport`, which answers with ``session.put``, or
 :class:`~protocol.udp_transport.UdpServiceTransport`) in a subprocess that only sends every
 payload straight back to its sender, and plays the load generator's
 :class:`~lab.capacity.FleetLink` of N vehicles against it, each sending a state-sized payload at

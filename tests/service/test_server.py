@@ -57,12 +57,7 @@ class Rig:
                 return
 
     def inbox(self) -> list[object]:
-        out = []
-        while True:
-            try:
-                out.append(self.vehicle.recv(0.0).message)
-            except TransportTimeout:
-                return out
+        return drain(self.vehicle)
 
     def send(self, message: object) -> None:
         self.vehicle.send(message)  # type: ignore[arg-type]
