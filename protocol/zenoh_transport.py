@@ -66,6 +66,27 @@ CONGESTION_CONTROL = zenoh.CongestionControl.BLOCK
 _KEY_CACHE_MAX = 1 << 16
 
 
+class _VehicleNames:
+    """The vehicle each sample key names, remembered for keys heard before (at most
+    ``_KEY_CACHE_MAX``, then forgotten all at once)."""
+
+    def __init__(self) -> None:
+        self._names: dict[str, str] = {}
+
+    def of(self, key: str) -> str | None:
+        """The vehicle ``key`` names, or None for a key that names none."""
+        name = self._names.get(key)
+        if name is None:
+            try:
+                name = keys.vehicle_of(key)
+            except ValueError:
+                return None
+            if len(self._names) >= _KEY_CACHE_MAX:
+                self._names.clear()
+            self._names[key] = name
+        return name
+
+
 @dataclass(frozen=True)
 class ZenohConfig:
     """How to open a zenoh session.
@@ -482,7 +503,7 @@ class ZenohFleetInbox(Closing):
 
     def __init__(self, session: zenoh.Session, capacity: int = 65536) -> None:
         self._vehicles: dict[str, ZenohVehicleTransport] = {}
-        self._names: dict[str, str] = {}  # key -> vehicle name, for keys heard before
+        self._names = _VehicleNames()
         self.foreign = 0
         self._reader = _ChannelReader(session, keys.ALL_VEHICLES_IN, capacity)
 
@@ -500,21 +521,14 @@ class ZenohFleetInbox(Closing):
 
     def drain(self) -> Iterator[tuple[str, bytes]]:
         """Every payload queued so far, without waiting: (vehicle name, payload)."""
-        names = self._names
+        name_of = self._names.of
         for sample in self._reader.take_all():
             if sample.kind != zenoh.SampleKind.PUT:
                 continue
-            key = str(sample.key_expr)
-            name = names.get(key)
+            name = name_of(str(sample.key_expr))
             if name is None:
-                try:
-                    name = keys.vehicle_of(key)
-                except ValueError:
-                    self.foreign += 1
-                    continue
-                if len(names) >= _KEY_CACHE_MAX:
-                    names.clear()
-                names[key] = name
+                self.foreign += 1
+                continue
             yield name, sample.payload.to_bytes()
 
     def discard(self) -> int:
@@ -559,7 +573,7 @@ class ZenohServiceTransport(_ZenohEndpoint):
         self.key_expr = key_expr
         self.foreign_keys = 0
         self.dropped = 0
-        self._peers: dict[str, str] = {}  # key heard -> vehicle name
+        self._peers = _VehicleNames()
         self._in_keys: dict[str, str] = {}  # vehicle name -> its input key
         try:
             self._reader = _ChannelReader(self._session, key_expr, inbox_capacity)
@@ -587,21 +601,14 @@ class ZenohServiceTransport(_ZenohEndpoint):
 
     def _datagrams(self, samples: list[zenoh.Sample]) -> list[Datagram]:
         out = []
-        peers, put = self._peers, zenoh.SampleKind.PUT
+        peer_of, put = self._peers.of, zenoh.SampleKind.PUT
         for sample in samples:
             if sample.kind != put:
                 continue
-            key = str(sample.key_expr)
-            peer = peers.get(key)
+            peer = peer_of(str(sample.key_expr))
             if peer is None:
-                try:
-                    peer = keys.vehicle_of(key)
-                except ValueError:
-                    self.foreign_keys += 1
-                    continue
-                if len(peers) >= _KEY_CACHE_MAX:
-                    peers.clear()
-                peers[key] = peer
+                self.foreign_keys += 1
+                continue
             out.append(Datagram(peer, sample.payload.to_bytes()))
         return out
 

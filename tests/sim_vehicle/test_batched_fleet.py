@@ -17,13 +17,13 @@ from protocol.link import MavlinkLink, Received
 from protocol.messages import Command, CommandRequest, Setpoint, SetpointKind
 from protocol.transport import MemoryBus
 from service.config import ServiceConfig
-from service.server import GuidanceServer
 from sim_vehicle.closed_loop import ic_rng
 from sim_vehicle.fleet import fly_fleet
 from sim_vehicle.lander import Lander, step_many
 from sim_vehicle.runtime import VehicleConfig, VehicleRuntime
 from sim_vehicle.scenario import Mission, Vehicle, load_scenario
 from sim_vehicle.telemetry import report
+from tests.sim_vehicle.guidance_bus import served_bus
 
 SCENARIO = load_scenario()
 CASE = SCENARIO.case(1)
@@ -95,16 +95,8 @@ def test_step_many_is_each_landers_own_step_bit_for_bit() -> None:
 @pytest.fixture
 def bus() -> Iterator[MemoryBus]:
     """A memory bus with the guidance server (default law) serving on its own thread."""
-    bus, stop = MemoryBus(), threading.Event()
-    server = GuidanceServer(
-        ServiceConfig(), MavlinkLink(bus.endpoint(bus.SERVICE), Codec(250, 191))
-    )
-    serving = threading.Thread(target=server.serve, args=(stop, 0.01), daemon=True)
-    serving.start()
-    yield bus
-    stop.set()
-    serving.join(5.0)
-    assert not serving.is_alive()
+    with served_bus(ServiceConfig()) as served:
+        yield served
 
 
 def _runtime(bus: MemoryBus, ic: int, **config: object) -> VehicleRuntime:

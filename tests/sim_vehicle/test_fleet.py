@@ -12,12 +12,12 @@ from protocol.codec import Codec
 from protocol.link import MavlinkLink
 from protocol.transport import MemoryBus
 from service.config import ServiceConfig
-from service.server import GuidanceServer
 from sim_vehicle.closed_loop import ic_rng
 from sim_vehicle.fleet import can_fly_together, fly_fleet
 from sim_vehicle.runtime import VehicleConfig, VehicleRuntime
 from sim_vehicle.scenario import load_scenario
 from sim_vehicle.simulate import SimulateConfig, run_cases
+from tests.sim_vehicle.guidance_bus import served_bus
 
 SCENARIO = load_scenario()
 
@@ -25,16 +25,8 @@ SCENARIO = load_scenario()
 @pytest.fixture
 def bus() -> Iterator[MemoryBus]:
     """A memory bus with the guidance server (zemzev) serving on its own thread."""
-    bus, stop = MemoryBus(), threading.Event()
-    server = GuidanceServer(
-        ServiceConfig(default_law="zemzev"), MavlinkLink(bus.endpoint(bus.SERVICE), Codec(250, 191))
-    )
-    serving = threading.Thread(target=server.serve, args=(stop, 0.01), daemon=True)
-    serving.start()
-    yield bus
-    stop.set()
-    serving.join(5.0)
-    assert not serving.is_alive()
+    with served_bus(ServiceConfig(default_law="zemzev")) as served:
+        yield served
 
 
 def runtime(bus: MemoryBus, ic: int, **config: Any) -> VehicleRuntime:
