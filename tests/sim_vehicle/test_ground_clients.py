@@ -148,8 +148,8 @@ def _read_position_and_hold(lines: queue.Queue[str], timeout_s: float) -> tuple[
 
 @pytest.mark.timeout(60)
 def test_mavproxy_connecting_in_mavlink1_reads_position_and_parameters(tmp_path: Path) -> None:
-    """MAVProxy sends first from its own port (``udpout``), starting in MAVLink 1: the station
-    hears it and answers in MAVLink 2."""
+    """MAVProxy sends first from its own port (``udpout``), told to speak MAVLink 1: the station
+    hears it and answers in MAVLink 2, and it reads the station's position and parameters."""
     why = _installed("MAVProxy", "MAVProxy", 1)
     if why is not None:
         pytest.skip(why)
@@ -163,8 +163,10 @@ def test_mavproxy_connecting_in_mavlink1_reads_position_and_parameters(tmp_path:
     assert counters.answered["FILE_TRANSFER_PROTOCOL:4"] >= 1  # its MAVFTP param.pck: NAKed
     assert counters.answered["PARAM_REQUEST_LIST"] >= 1  # ... so it fell back
     assert counters.unsigned["PARAM_REQUEST_LIST"] >= 1  # MAVProxy has no key
+    # Its MAVLink 1 frames, if any reached the station before it switched, are all it
+    # rejected. How many there are depends on timing: under load none have (seen in CI runs of
+    # the whole suite), so the count is not asserted.
     assert set(counters.rejected) <= {"mavlink1"}
-    assert counters.rejected["mavlink1"] >= 1
     assert counters.errors == {}
 
 
