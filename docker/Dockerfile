@@ -2,7 +2,7 @@
 #   docker run -e PDG_MAVLINK_KEY IMAGE service --zenoh-config /etc/pdg/zenoh-guidance.json5
 #   docker run -e PDG_MAVLINK_KEY IMAGE vehicle --case 2 --zenoh-config ... --out /out
 # MAVLink 2 signing is on, so both need the same key, never baked into the image: the
-# environment (as above, from `pdg keygen FILE`), or a mounted file readable by uid 10001:
+# environment (as above, from `pdg keygen FILE`), or a mounted file of uid 10001, mode 0600:
 #   docker run -v "$PWD/mavlink.key:/run/secrets/mavlink.key:ro" IMAGE service \
 #     --key-file /run/secrets/mavlink.key ...
 # Build from the repository root (the context must hold pyproject.toml):

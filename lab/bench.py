@@ -673,7 +673,7 @@ def _fmt(value: float | None, spec: str) -> str:
 
 def _run_fault_sweep(ctx: Context) -> Path:
     """Fly ``pdg faults`` into ``faults/`` beside the report (quick: one grid cell, the 5 s
-    outages, the restart, one lander each, at speed 4) and return its JSON."""
+    outages, the restart over zenoh, one lander each, at speed 4) and return its JSON."""
     from sim_vehicle.fault_sweep import SweepConfig
     from sim_vehicle.fault_sweep import run as run_faults
 
@@ -687,6 +687,7 @@ def _run_fault_sweep(ctx: Context) -> Path:
             losses=(0.2,),
             latencies_ms=(20.0,),
             outage_durations_s=(5.0,),
+            restart_transports=("zenoh",),
             fuel_ratio=False,
         )
     if run_faults(sweep) != 0:

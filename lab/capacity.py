@@ -58,7 +58,7 @@ from protocol.dialect.generated import pdg as mav
 from protocol.errors import DecodeError
 from protocol.fleet_link import FleetLink, Transport, fleet_link, vehicle_names, wait_heard
 from protocol.keyfile import write_key
-from protocol.links import SERVICE_SYSTEM_ID
+from protocol.links import SERVICE_SYSTEM_ID, shared_key_login
 from protocol.messages import Command, CommandAck, CommandResult, Heartbeat, StatusText
 from protocol.signing import Signing, generate_key, parse_key
 from service.guidance import DEFAULT_LAW
@@ -396,7 +396,8 @@ def loaded_service(
     with contextlib.ExitStack() as stack:
         stack.callback(service.stop)
         service.wait_up()
-        fleet = stack.enter_context(fleet_link(transport, service.port, n))
+        login = None if key is None else shared_key_login(key)  # the service's listener asks
+        fleet = stack.enter_context(fleet_link(transport, service.port, n, login))
         generator = LoadGenerator(fleet, n, key)
         stack.callback(service.stop)  # stopped before its peers go
         wait_heard(fleet, 20.0)

@@ -54,7 +54,10 @@ def echo_main(transport: Transport, port: int) -> None:
     sys.setswitchinterval(2e-4)  # as ``pdg.cli.main`` sets it for the service
     stop = threading.Event()
     stop_on_signals(stop)
-    options = LinkOptions(transport=transport, port=port, udp_service=("127.0.0.1", port))
+    # unsigned: an echo decodes nothing, and its listener then admits the generator unasked
+    options = LinkOptions(
+        transport=transport, port=port, udp_service=("127.0.0.1", port), no_signing=True
+    )
     with service_transport(options) as endpoint:
         print(UP_LINE, flush=True)
         while not stop.is_set():

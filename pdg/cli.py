@@ -30,8 +30,8 @@ LANDED_HELP = (
     "box. 'crashed' means ground contact (rz <= 0). An axis is saturated in a sample when "
     f"|F| >= {outcome.SATURATION_FRACTION:.0%} of its limit."
 )
-LAB_COMMANDS = ("bench", "capacity", "floor", "fuzz", "compare", "reproduce")
-REALTIME_COMMANDS = {"service", "vehicle", "demo", "faults", "bench", "capacity", "floor"}
+LAB_COMMANDS = ("bench", "capacity", "floor", "fuzz", "flood", "compare", "reproduce")
+REALTIME_COMMANDS = {"service", "vehicle", "demo", "faults", "bench", "capacity", "floor", "flood"}
 LOGGED_TO_OUT = {"vehicle", "demo", "faults", "bench"}
 """Commands whose output folder also gets their log, ``OUT/pdg.log``."""
 """Commands whose loops run against the wall clock get the interpreter tuning of
@@ -268,6 +268,19 @@ def _add_link(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="run the link unsigned (signing is on by default and needs a key)",
     )
+    g.add_argument(
+        "--keystore",
+        type=Path,
+        metavar="DIR",
+        help="service: one key and zenoh login per vehicle (guidance/ of pdg credentials)",
+    )
+    g.add_argument(
+        "--credentials",
+        type=Path,
+        metavar="DIR",
+        help="vehicles: each one's own key, system id and zenoh login (vehicles/ of "
+        "pdg credentials)",
+    )
 
 
 def _add_faults(p: argparse.ArgumentParser) -> None:
@@ -335,7 +348,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("service", help="the guidance service (long-lived)")
     p.add_argument("--config", type=Path, metavar="FILE", help="service TOML: law per vehicle")
-    p.add_argument("--stats", type=Path, metavar="FILE", help="write counters as JSON on exit")
+    p.add_argument("--stats", type=Path, metavar="FILE", help="JSON counters, 1/s and at exit")
     _add_link(p)
 
     p = sub.add_parser("vehicle", help="SITL landers, one per IC, as one fleet in one process")
@@ -482,9 +495,28 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("keygen", help="write a new MAVLink 2 signing key (hex) to FILE")
     p.add_argument("file", type=Path, help="key file to create (mode 0600; never overwritten)")
 
+    p = sub.add_parser(
+        "credentials",
+        help="one identity per vehicle: keys, the service's keystore, zenoh logins, router ACL",
+    )
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder to create")
+    _add_case(p, (1,))
+    _add_ics(p, None)
+    _add_scenario(p)
+    p.add_argument("--name", default="lander", help="vehicle name prefix, as pdg vehicle's")
+    p.add_argument(
+        "--vehicle", action="append", default=[], metavar="NAME", help="one more vehicle"
+    )
+    p.add_argument(
+        "--router-listen",
+        default="tcp/0.0.0.0:7447",
+        metavar="ENDPOINT",
+        help="where the router of router/router.json5 listens (tcp/0.0.0.0:7447)",
+    )
+
     lab = sub.add_parser(
         "lab",
-        help="benchmarks and experiments: bench, capacity, floor, fuzz, compare, reproduce",
+        help="benchmarks and experiments: bench, capacity, floor, fuzz, flood, compare, reproduce",
         description="The lab: measurements of the product, built on its public entries.",
     )
     _build_lab(lab.add_subparsers(dest="lab_command", required=True, metavar="EXPERIMENT"))
@@ -528,6 +560,20 @@ def _build_lab(sub: Any) -> None:
     p = sub.add_parser("fuzz", help="hostile input against the service's and vehicle's decoders")
     p.add_argument("--count", type=_integer(1), default=100_000, help="inputs per decoder")
     _add_seed(p, "mutation")
+    _add_json(p, "the report")
+
+    p = sub.add_parser("flood", help="landers under a flood of garbage at the service's UDP port")
+    p.add_argument("--case", type=_integer(1), default=1, help="case id (1)")
+    _add_ics(p, (0, 5, 10, 15, 19))
+    p.add_argument("--speed", type=_positive, default=1.0, help="realtime speed factor (1)")
+    p.add_argument(
+        "--rate", type=_positive, help="garbage datagrams/s (default: FACTOR x capacity)"
+    )
+    p.add_argument("--factor", type=_positive, default=3.0, help="rate over decode capacity (3)")
+    p.add_argument("--senders", type=_integer(1), default=2, help="sender processes (2)")
+    p.add_argument("--sources", type=_integer(1), default=256, help="source ports in all (256)")
+    p.add_argument("--window-s", type=_positive, default=4.0, help="decode capacity window [s] (4)")
+    _add_seed(p, "garbage")
     _add_json(p, "the report")
 
     for name, what in (
@@ -583,9 +629,11 @@ def _link_options(args: argparse.Namespace) -> Any:
         udp_service=args.udp_service,
         key_file=args.key_file,
         no_signing=args.insecure_no_signing,
+        keystore=args.keystore,
+        credentials=args.credentials,
         **(_fault_options(args) if hasattr(args, "loss") else {}),
     )
-    if options.key() is None:
+    if args.keystore is None and args.credentials is None and options.key() is None:
         logging.getLogger("pdg").warning(
             "MAVLink 2 signing is OFF (--insecure-no-signing): any sender on the link is believed"
         )
@@ -751,6 +799,22 @@ def _faults(args: argparse.Namespace) -> int:
     return run(sweep, args.json_path)
 
 
+def _credentials(args: argparse.Namespace) -> int:
+    from sim_vehicle.fleet_credentials import CredentialsConfig, run
+
+    return run(
+        CredentialsConfig(
+            out=args.out,
+            scenario_path=args.scenario,
+            case_ids=args.case,
+            ics=args.ics,
+            name_prefix=args.name,
+            names=tuple(args.vehicle),
+            router_listen=args.router_listen,
+        )
+    )
+
+
 def _keygen(args: argparse.Namespace) -> int:
     from protocol.keyfile import run
 
@@ -798,6 +862,25 @@ def _fuzz(args: argparse.Namespace) -> int:
     return run(FuzzConfig(count=args.count, seed=args.seed, json_path=args.json_path))
 
 
+def _flood(args: argparse.Namespace) -> int:
+    from lab.flood import FloodConfig, run
+
+    return run(
+        FloodConfig(
+            case_id=args.case,
+            ics=args.ics,
+            speed=args.speed,
+            rate=args.rate,
+            factor=args.factor,
+            senders=args.senders,
+            sources=args.sources,
+            capacity_window_s=args.window_s,
+            seed=args.seed,
+            json_path=args.json_path,
+        )
+    )
+
+
 def _compare(args: argparse.Namespace) -> int:
     from lab.compare import CompareConfig, run
 
@@ -819,11 +902,13 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "campaign": _campaign,
     "faults": _faults,
     "keygen": _keygen,
+    "credentials": _credentials,
     "tlog": _tlog,
     "bench": _bench,
     "capacity": _capacity,
     "floor": _floor,
     "fuzz": _fuzz,
+    "flood": _flood,
     "compare": _compare,
     "reproduce": _reproduce,
 }

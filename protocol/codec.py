@@ -37,13 +37,14 @@ import operator
 import struct
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, overload
 
 import numpy as np
 
 from protocol.dialect.generated import pdg as mav
 from protocol.errors import DecodeError, EncodeError
+from protocol.keystore import Keystore, VehicleKey
 from protocol.messages import (
     Announcement,
     Array,
@@ -312,27 +313,50 @@ class Codec:
     decodes frames addressed to it.
 
     ``signing``: when given, every outgoing frame is signed, and :meth:`decode` accepts only
-    frames correctly signed with the same key and newer than the last one of their stream
-    (``"unsigned"``, ``"bad_signature"``, ``"replay"``). Without it, frames are sent unsigned
-    and signatures on received frames are not checked.
+    frames correctly signed with the same key, not ahead of the clock and newer than the last one
+    of their stream (``"unsigned"``, ``"bad_signature"``, ``"future"``, ``"replay"``). Without
+    it, frames are sent unsigned and signatures on received frames are not checked.
+
+    ``keystore``: one key per vehicle (:mod:`protocol.keystore`), for the guidance service.
+    Each frame is signed with the key of the vehicle it goes to, and checked with the key of the
+    vehicle it comes from, each vehicle's streams apart; ``signing`` then only gives the link
+    id, clock and windows (its key is not used). The vehicle is the ``peer`` given to
+    :meth:`encode`/:meth:`decode` when the transport names its peers, else the frame's system
+    id: ``"unknown_vehicle"`` when the store has none, ``"wrong_system"`` when a named vehicle's
+    frame carries another system id.
     """
 
-    def __init__(self, system_id: int, component_id: int, signing: Signing | None = None) -> None:
+    def __init__(
+        self,
+        system_id: int,
+        component_id: int,
+        signing: Signing | None = None,
+        keystore: Keystore | None = None,
+    ) -> None:
         self.system_id = _check_id("system_id", system_id)
         self.component_id = _check_id("component_id", component_id)
         self.signing = signing
+        self.keystore = keystore
         self._sink = _FrameSink()
         self._mav = mav.MAVLink(self._sink, srcSystem=system_id, srcComponent=component_id)
+        self._tx = signing  # the outgoing frame's signing: per vehicle with a keystore
         if signing is not None:
             self._mav.signing.secret_key = signing.key
             self._mav.signing.link_id = signing.link_id
             self._mav.signing.sign_outgoing = True
         self._checker = SignatureChecker(signing) if signing is not None else None
+        self._checkers: dict[str, tuple[VehicleKey, SignatureChecker]] = {}
+        self._signings: dict[str, Signing] = {}
 
     # --- encoding -----------------------------------------------------------------------------
 
     def encode(
-        self, message: Message, *, target_system: int = 0, target_component: int = 0
+        self,
+        message: Message,
+        *,
+        target_system: int = 0,
+        target_component: int = 0,
+        peer: str | None = None,
     ) -> list[bytes]:
         """The frames that carry ``message``, in sending order.
 
@@ -344,10 +368,15 @@ class Codec:
         ``target_system``/``target_component`` address the frames that have target fields
         (SET_POSITION_TARGET_LOCAL_NED, COMMAND_LONG, COMMAND_ACK); 0 means broadcast. A
         :class:`CommandRequest` carries its own ``target_system``, which wins over a zero
-        ``target_system``; a different non-zero one is an :class:`EncodeError`.
+        ``target_system``; a different non-zero one is an :class:`EncodeError`. With a keystore,
+        ``peer`` (or else the target system) names the vehicle whose key signs the frames.
         """
         _check_target("target_system", target_system)
         _check_target("target_component", target_component)
+        if isinstance(message, CommandRequest) and target_system == 0:
+            self._select_tx(peer, message.target_system)
+        else:
+            self._select_tx(peer, target_system)
         m = self._mav
         if isinstance(message, VehicleState):
             return [self.encode_position(message), self._mass_frame(message)]
@@ -419,6 +448,7 @@ class Codec:
 
     def encode_position(self, state: VehicleState) -> bytes:
         """LOCAL_POSITION_NED alone (the first frame of ``encode(state)``), for ground tools."""
+        self._select_tx(None, 0)
         x, z = _plane("r_m", state.r_m)
         vx, vz = _plane("v_m_s", state.v_m_s)
         return self._frame(
@@ -430,6 +460,7 @@ class Codec:
         name = param_id.encode("ascii", "replace")
         if not param_id.isascii() or not 1 <= len(name) <= PARAM_ID_MAX_BYTES:
             raise EncodeError("bad_param_id", f"{param_id!r}: 1..16 ASCII characters")
+        self._select_tx(None, 0)
         return self._pack(
             self._mav.param_value_encode(
                 name, _f32(param_id, value), mav.MAV_PARAM_TYPE_REAL32, count, index
@@ -440,6 +471,7 @@ class Codec:
         """SYS_STATUS with no sensors reported and unknown battery voltage/current."""
         unknown_voltage, unknown_current = 0xFFFF, -1
         counters = (0, 0, 0, 0, 0, 0)  # drop rate, comm errors, error counts 1..4
+        self._select_tx(None, 0)
         return self._pack(
             self._mav.sys_status_encode(
                 0, 0, 0, 0, unknown_voltage, unknown_current, battery_remaining_pct, *counters
@@ -457,6 +489,7 @@ class Codec:
             message = builder(**fields)
         except TypeError as exc:
             raise EncodeError("bad_fields", f"{name}: {exc}") from None
+        self._select_tx(None, 0)
         return self._pack(message)
 
     def _mass_frame(self, state: VehicleState) -> bytes:
@@ -510,13 +543,29 @@ class Codec:
             params[0] = float(mav.MAVLINK_MSG_ID_PDG_VEHICLE)
         return self._mav.command_long_encode(system, target_component, int(cmd.command), 0, *params)
 
+    def _select_tx(self, peer: str | None, target_system: int) -> None:
+        """With a keystore, sign what is encoded next with the key of vehicle ``peer`` (or
+        ``target_system``); an :class:`EncodeError` ``unknown_vehicle`` when it has none. One
+        timestamp counter serves every vehicle: monotonic overall, so per stream too."""
+        if self.keystore is None:
+            return
+        entry = self.keystore.entry_for(peer, target_system)
+        if entry is None:
+            raise EncodeError("unknown_vehicle", f"no key for {peer or target_system}")
+        tx = self._signings.get(entry.name)
+        if tx is None:
+            base = self.signing or Signing(entry.key)
+            tx = self._signings[entry.name] = replace(base, key=entry.key)
+        self._tx = tx
+        self._mav.signing.secret_key = tx.key
+        self._mav.signing.sign_outgoing = True
+
     def _advance_signing_clock(self) -> None:
-        if self.signing is not None:
+        tx = self._tx
+        if tx is not None:
             # Outgoing timestamps are monotonic: pymavlink adds 1 per signed frame, and the
             # wall clock only ever moves the counter forward.
-            self._mav.signing.timestamp = max(
-                self._mav.signing.timestamp, self.signing.timestamp_now()
-            )
+            self._mav.signing.timestamp = max(self._mav.signing.timestamp, tx.timestamp_now())
 
     def _pack(self, message: Any) -> bytes:
         self._advance_signing_clock()
@@ -539,7 +588,8 @@ class Codec:
         except (struct.error, OverflowError, TypeError, ValueError) as exc:
             raise EncodeError("out_of_range", f"{msg_type.msgname}: {exc}") from None
         payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 drops trailing zeros
-        flags = IFLAG_SIGNED if self.signing is not None else 0  # as sign_outgoing
+        tx = self._tx
+        flags = IFLAG_SIGNED if tx is not None else 0  # as sign_outgoing
         msg_id = msg_type.id
         frame = _HEADER.pack(
             MAGIC_V2,
@@ -555,26 +605,28 @@ class Codec:
         frame += payload
         crc = x25_crc(frame[1:] + bytes((msg_type.crc_extra,)))
         frame += _CRC.pack(crc)
-        if self.signing is not None:
+        if tx is not None:
             state = m.signing
             frame += _SIGN_BLOCK.pack(state.link_id, state.timestamp)[:7]
-            frame += self.signing.signature(frame)
+            frame += tx.signature(frame)
             state.timestamp += 1
         m.seq = (m.seq + 1) % 256
         return frame
 
     # --- decoding -----------------------------------------------------------------------------
 
-    def decode(self, frame: bytes) -> Decoded:
-        """Decode exactly one whole MAVLink 2 frame; anything else is a :class:`DecodeError`."""
+    def decode(self, frame: bytes, peer: str | None = None) -> Decoded:
+        """Decode exactly one whole MAVLink 2 frame; anything else is a :class:`DecodeError`.
+        With a keystore, ``peer`` (or else the frame's system id) names the vehicle whose key
+        checks it."""
         try:
-            return self._decode(bytes(frame))
+            return self._decode(bytes(frame), peer)
         except DecodeError:
             raise
         except Exception as exc:  # hostile input: a label, never a crash
             raise DecodeError("malformed", f"{type(exc).__name__}: {exc}") from None
 
-    def _decode(self, frame: bytes) -> Decoded:
+    def _decode(self, frame: bytes, peer: str | None = None) -> Decoded:
         """Header, length, message id, CRC and signature checks, then the message's own
         :class:`_Layout`: the payload unpacked with trailing zeros restored (as pymavlink's
         decode does it) and turned into the domain type directly, with no pymavlink message
@@ -601,7 +653,9 @@ class Codec:
             raise DecodeError("unknown_message", f"message id {msg_id}")
         if x25_crc(frame[1:end] + layout.crc_extra) != frame[end] | (frame[end + 1] << 8):
             raise DecodeError("bad_crc", f"message id {msg_id}")
-        if self._checker is not None:
+        if self.keystore is not None:
+            self._vehicle_checker(peer, system_id).check(frame, signed, system_id, component_id)
+        elif self._checker is not None:
             self._checker.check(frame, signed, system_id, component_id)
         size = layout.size
         payload = frame[HEADER_LEN:end]
@@ -611,6 +665,24 @@ class Codec:
         if layout.targets:
             self._check_addressed_to_me(layout, values)
         return Decoded(system_id, component_id, layout.convert(values), seq, signed)
+
+    def _vehicle_checker(self, peer: str | None, system_id: int) -> SignatureChecker:
+        """The signature state of the vehicle a frame comes from (see :meth:`decode`)."""
+        assert self.keystore is not None
+        name = peer if peer is not None else f"#{system_id}"
+        known = self._checkers.get(name)
+        if known is None:
+            entry = self.keystore.entry_for(peer, system_id)
+            if entry is None:
+                raise DecodeError("unknown_vehicle", f"no key for {peer or system_id}")
+            base = self.signing or Signing(entry.key)
+            known = self._checkers[name] = (entry, SignatureChecker(replace(base, key=entry.key)))
+        entry, checker = known
+        if entry.system_id != system_id:
+            raise DecodeError(
+                "wrong_system", f"{entry.name} is system {entry.system_id}, not {system_id}"
+            )
+        return checker
 
     def _check_addressed_to_me(self, layout: _Layout, values: tuple[Any, ...]) -> None:
         system = values[layout.target_system] if layout.target_system >= 0 else 0

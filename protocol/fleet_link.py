@@ -13,11 +13,13 @@ import select
 import socket
 import time
 from collections.abc import Iterator, Sequence
+from dataclasses import replace
 from typing import Any, Literal, Protocol
 
 import zenoh
 
 from protocol import keys
+from protocol.credentials import ZenohLogin
 from protocol.errors import TransportTimeout
 from protocol.zenoh_transport import ZenohConfig, ZenohFleetInbox, open_session
 
@@ -185,15 +187,21 @@ class UdpFleet:
 
 
 @contextlib.contextmanager
-def fleet_link(transport: Transport, port: int, n: int) -> Iterator[FleetLink]:
-    """N vehicles' link to a service on loopback ``port`` (its embedded zenoh listener, or its
-    UDP socket), closed on leaving, with the zenoh session it opened."""
+def fleet_link(
+    transport: Transport, port: int, n: int, login: ZenohLogin | None = None
+) -> Iterator[FleetLink]:
+    """N vehicles' link to a service on loopback ``port`` (its embedded zenoh listener, with
+    ``login`` when it asks for one, or its UDP socket), closed on leaving, with the zenoh
+    session it opened."""
     with contextlib.ExitStack() as stack:
         fleet: FleetLink
         if transport == "udp":
             fleet = UdpFleet(n, ("127.0.0.1", port))
         else:
-            session = open_session(ZenohConfig.embedded_vehicle(port))
+            config = ZenohConfig.embedded_vehicle(port)
+            if login is not None:
+                config = replace(config, user=login.user, password=login.password)
+            session = open_session(config)
             stack.callback(session.close)
             fleet = ZenohFleet(session, vehicle_names(n))
         stack.callback(fleet.close)

@@ -28,6 +28,7 @@ from pathlib import Path
 
 from pdg_errors import ConfigError
 from protocol.errors import DecodeError
+from protocol.private_files import require_private_file
 
 KEY_BYTES = 32
 DEFAULT_KEY_ENV = "PDG_MAVLINK_KEY"
@@ -36,6 +37,10 @@ SIGNATURE_LEN = 6
 SIGNING_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01T00:00:00Z
 TIMESTAMP_UNITS_PER_S = 100_000  # 10 us
 _TIMESTAMP_MAX = (1 << 48) - 1
+FUTURE_WINDOW_S = 2.0
+"""How far ahead of the receiver's clock a signing timestamp may be: wall clocks of one machine
+agree, and NTP keeps machines within milliseconds; a sender's counter runs ahead of its clock
+only by one 10 us tick per frame sent in the same tick."""
 
 
 @dataclass(frozen=True)
@@ -43,16 +48,21 @@ class Signing:
     """Signing configuration for one link.
 
     ``key``: the 32-byte secret. ``link_id``: this end's link id (0..255), part of every signed
-    frame. ``clock``: wall clock in Unix seconds, seeding outgoing timestamps and bounding how old
-    a new stream may start (injectable for tests). ``new_stream_window_s``: a stream not seen
-    before is accepted only if its timestamp is at most this far behind ``clock`` (the spec's one
-    minute), so frames recorded long ago cannot be replayed to a freshly started receiver.
+    frame. ``clock``: wall clock in Unix seconds, seeding outgoing timestamps and bounding
+    received ones (injectable for tests). ``new_stream_window_s``: a stream not seen before is
+    accepted only if its timestamp is at most this far behind ``clock`` (the spec's one minute),
+    so frames recorded long ago cannot be replayed to a freshly started receiver.
+    ``future_window_s``: no frame is accepted whose timestamp is more than this far ahead of
+    ``clock`` (our addition to the spec, which sets no upper bound), so one frame stamped far
+    ahead can never lock its stream: the most a key holder can push a stream ahead is this
+    window, which the sender's own clock overtakes within it.
     """
 
     key: bytes = field(repr=False)
     link_id: int = 0
     clock: Callable[[], float] = field(default=time.time, compare=False)
     new_stream_window_s: float = 60.0
+    future_window_s: float = FUTURE_WINDOW_S
 
     def __post_init__(self) -> None:
         if not isinstance(self.key, bytes) or len(self.key) != KEY_BYTES:
@@ -61,6 +71,8 @@ class Signing:
             raise ValueError(f"link_id {self.link_id} must be in 0..255")
         if not self.new_stream_window_s >= 0.0:
             raise ValueError("new_stream_window_s must be >= 0")
+        if not self.future_window_s >= 0.0:
+            raise ValueError("future_window_s must be >= 0")
 
     def signature(self, signed_part: bytes) -> bytes:
         """:func:`signature_of` with this key: the 6-byte signature of ``signed_part``, from a
@@ -98,9 +110,10 @@ def signature_block(frame: bytes) -> tuple[int, int]:
 class SignatureChecker:
     """Receive-side signing state: verifies signatures and rejects replays.
 
-    A frame is accepted only if it is signed, its signature matches, and its timestamp is newer
-    than the last accepted one of its stream, a stream being (system id, component id, link id).
-    The stream's timestamp is recorded only after the signature has been verified.
+    A frame is accepted only if it is signed, its signature matches, its timestamp is at most
+    ``future_window_s`` ahead of the clock, and newer than the last accepted one of its stream, a
+    stream being (system id, component id, link id). The stream's timestamp is recorded only
+    after the signature has been verified.
     """
 
     def __init__(self, signing: Signing) -> None:
@@ -108,18 +121,27 @@ class SignatureChecker:
         self._last: dict[tuple[int, int, int], int] = {}
 
     def check(self, frame: bytes, signed: bool, system_id: int, component_id: int) -> None:
-        """Raise :class:`DecodeError` ``unsigned``, ``bad_signature`` or ``replay``."""
+        """Raise :class:`DecodeError` ``unsigned``, ``bad_signature``, ``future`` or
+        ``replay``."""
         if not signed:
             raise DecodeError("unsigned", f"from {system_id}/{component_id}")
         expected = self._signing.signature(frame[:-SIGNATURE_LEN])
         if not hmac.compare_digest(expected, frame[-SIGNATURE_LEN:]):
             raise DecodeError("bad_signature", f"from {system_id}/{component_id}")
         link_id, timestamp = signature_block(frame)
+        now = self._signing.timestamp_now()
+        ahead = int(self._signing.future_window_s * TIMESTAMP_UNITS_PER_S)
+        if timestamp > now + ahead:
+            raise DecodeError(
+                "future",
+                f"from {system_id}/{component_id}: timestamp "
+                f"{(timestamp - now) / TIMESTAMP_UNITS_PER_S:.3g} s ahead of this clock",
+            )
         stream = (system_id, component_id, link_id)
         last = self._last.get(stream)
         if last is None:
             window = int(self._signing.new_stream_window_s * TIMESTAMP_UNITS_PER_S)
-            if timestamp + window < self._signing.timestamp_now():
+            if timestamp + window < now:
                 raise DecodeError("replay", f"new stream {stream} starts too far in the past")
         elif timestamp <= last:
             raise DecodeError("replay", f"stream {stream} timestamp {timestamp} <= {last}")
@@ -145,10 +167,12 @@ def configured_key(
 ) -> bytes | None:
     """The key from ``path`` if given, else from the environment variable ``env``, else None.
 
+    A key file that its group or others may access is refused (:mod:`protocol.private_files`).
     ``environ`` defaults to :data:`os.environ`; pass a mapping in tests.
     """
     if path is not None:
         source = str(path)
+        require_private_file(path, "signing_key")
         try:
             text = Path(path).read_text(encoding="ascii")
         except (OSError, UnicodeDecodeError) as exc:

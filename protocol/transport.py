@@ -172,6 +172,9 @@ class MemoryBus:
 
 
 class MemoryTransport(Closing):
+    names_peers = True
+    """Peers are endpoint names, as zenoh's vehicle names are."""
+
     def __init__(self, bus: MemoryBus, name: str, inbox: BoundedInbox) -> None:
         self._bus, self.name, self._inbox = bus, name, inbox
         self._closed = False

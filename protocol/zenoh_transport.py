@@ -39,17 +39,20 @@ from __future__ import annotations
 import atexit
 import contextlib
 import json
+import os
+import tempfile
 import threading
 import time
 import weakref
 from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import zenoh
 
+from pdg_errors import ConfigError
 from protocol import keys
 from protocol.closing import Closing
 from protocol.errors import TransportClosed, TransportError, TransportTimeout
@@ -63,6 +66,11 @@ SERVICE_PEER = MemoryBus.SERVICE
 """``Datagram.peer`` of frames a vehicle endpoint receives: they come from the service."""
 CONGESTION_CONTROL = zenoh.CongestionControl.BLOCK
 """Every put's: wait for room in zenoh's queue rather than drop (docs/lab/runtime.md)."""
+CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 100, "period_increase_factor": 2.0}
+"""``connect/retry`` of a config built from fields: a lost endpoint is tried again within
+0.1 s. With zenoh's default (1 s, doubling to 4 s) a vehicle waits out what is left of that
+period, up to 4 s, before a restarted service hears it: 1.9 s after a 1 s outage
+(``experiments/zenoh-reconnect``), four times the 0.5 s hold (docs/sitl.md, Fault sweep)."""
 _KEY_CACHE_MAX = 1 << 16
 
 
@@ -93,8 +101,16 @@ class ZenohConfig:
 
     ``mode``: ``"peer"``, ``"client"`` or ``"router"``. ``listen``/``connect``: endpoint lists
     such as ``"tcp/127.0.0.1:7448"``. ``multicast_scouting``: off by default, so only the
-    explicit endpoints are used. ``config_file``: a zenoh JSON5 configuration file; when set it
-    is used as is and the other fields are ignored.
+    explicit endpoints are used; gossip is off too, so a peer connects only where it is told and
+    never to a locator another peer spreads. ``config_file``: a zenoh JSON5 configuration file;
+    when set it is used as is and ``mode`` to ``multicast_scouting`` are ignored.
+
+    Identity, added to either: ``user``/``password``, what this session presents when it
+    connects (zenoh's user/password authentication); ``dictionary``, the ``user:password``
+    lines of whoever may connect to it (zenoh reads them from a file once, when the session
+    opens: :func:`open_session` writes a private one for that moment); ``access_control``,
+    zenoh's access-control table (JSON), enforced by this session on what each authenticated
+    user puts and subscribes to.
     """
 
     mode: Mode = "peer"
@@ -102,6 +118,10 @@ class ZenohConfig:
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False
     config_file: str | None = None
+    user: str | None = None
+    password: str | None = field(default=None, repr=False)
+    dictionary: tuple[str, ...] = field(default=(), repr=False)
+    access_control: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in _MODES:
@@ -114,8 +134,19 @@ class ZenohConfig:
 
     @classmethod
     def from_file(cls, path: str | Path) -> ZenohConfig:
-        """Use a zenoh JSON5 configuration file."""
-        return cls(config_file=str(path))
+        """Use a zenoh JSON5 configuration file; one that cannot be opened or that zenoh does
+        not take is a :class:`ConfigError` ``zenoh_config`` naming it."""
+        source = str(path)
+        try:
+            with open(path, "rb"):
+                pass
+        except OSError as err:
+            raise ConfigError("zenoh_config", f"cannot read: {err.strerror}", source) from None
+        try:
+            zenoh.Config.from_file(source)
+        except zenoh.ZError as err:
+            raise ConfigError("zenoh_config", f"not a zenoh configuration: {err}", source) from None
+        return cls(config_file=source)
 
     @classmethod
     def embedded_service(cls, port: int = DEFAULT_EMBEDDED_PORT) -> ZenohConfig:
@@ -132,14 +163,30 @@ class ZenohConfig:
         """Deployed: a client of the given routers (e.g. ``"tcp/10.0.0.1:7447"``)."""
         return cls(mode="client", connect=routers)
 
-    def to_zenoh(self) -> zenoh.Config:
+    def to_zenoh(self, dictionary_file: str | None = None) -> zenoh.Config:
+        """The native config; ``dictionary_file`` holds :attr:`dictionary` (required when it is
+        not empty). Built from fields, it tries lost endpoints again as :data:`CONNECT_RETRY`
+        says; a config file keeps its own retry."""
+        if self.dictionary and dictionary_file is None:
+            raise ValueError("a zenoh config with a user dictionary needs its file")
         if self.config_file is not None:
-            return zenoh.Config.from_file(self.config_file)
-        config = zenoh.Config()
-        config.insert_json5("mode", json.dumps(self.mode))
-        config.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
-        config.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
-        config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+            config = zenoh.Config.from_file(self.config_file)
+        else:
+            config = zenoh.Config()
+            config.insert_json5("mode", json.dumps(self.mode))
+            config.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+            config.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+            config.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
+            config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+            config.insert_json5("scouting/gossip/enabled", "false")
+        if self.user is not None:
+            config.insert_json5("transport/auth/usrpwd/user", json.dumps(self.user))
+            config.insert_json5("transport/auth/usrpwd/password", json.dumps(self.password))
+        if dictionary_file is not None:
+            path = json.dumps(dictionary_file)
+            config.insert_json5("transport/auth/usrpwd/dictionary_file", path)
+        if self.access_control is not None:
+            config.insert_json5("access_control", self.access_control)
         return config
 
 
@@ -155,10 +202,21 @@ def direct_callback(function: Callable[[Any], None]) -> zenoh.handlers.Callback:
 
 
 def open_session(config: ZenohConfig | zenoh.Config) -> zenoh.Session:
-    """Open a zenoh session; failures become :class:`TransportError`. The caller closes it."""
+    """Open a zenoh session; failures become :class:`TransportError`. The caller closes it.
+
+    A :class:`ZenohConfig` with a user dictionary has it written to a file only this user can
+    read, in a fresh private folder, for the open alone."""
     try:
-        native = config.to_zenoh() if isinstance(config, ZenohConfig) else config
-        return zenoh.open(native)
+        if not isinstance(config, ZenohConfig):
+            return zenoh.open(config)
+        if not config.dictionary:
+            return zenoh.open(config.to_zenoh())
+        with tempfile.TemporaryDirectory(prefix="pdg-zenoh-") as folder:
+            path = os.path.join(folder, "users.txt")
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "w") as f:
+                f.write("".join(line + "\n" for line in config.dictionary))
+            return zenoh.open(config.to_zenoh(path))
     except zenoh.ZError as exc:
         raise TransportError(f"cannot open zenoh session: {exc}") from None
 
@@ -388,6 +446,18 @@ class _ZenohEndpoint(Closing):
     def session(self) -> zenoh.Session:
         return self._session
 
+    def connection_problem(self) -> str | None:
+        """Why nothing can come through, when this end's session is connected to no peer and
+        no router; None when it is connected to some."""
+        info = self._session.info
+        if any(True for _ in info.peers_zid()) or any(True for _ in info.routers_zid()):
+            return None
+        return (
+            "its zenoh session is connected to nothing: no service listens where it connects, "
+            "or the service refused its zenoh login (credentials or key that differ from the "
+            "service's)"
+        )
+
     def _check_open(self) -> None:
         if self._closed:
             raise TransportClosed("zenoh endpoint closed")
@@ -558,8 +628,11 @@ class ZenohServiceTransport(_ZenohEndpoint):
     wait in a zenoh ring channel of ``inbox_capacity`` (when full the oldest is dropped,
     uncounted: ``dropped`` stays 0) that :meth:`recv` and :meth:`recv_many` drain on the
     caller's thread, woken by a helper thread when it was empty (:class:`_ChannelReader`).
-    Sends are ``session.put`` on ``pdg/<peer>/mavlink/in``.
+    Sends are ``session.put`` on ``pdg/<peer>/mavlink/in``. Its peers are vehicle names
+    (``names_peers``), taken from the key each sample was put on.
     """
+
+    names_peers = True
 
     def __init__(
         self,

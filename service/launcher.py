@@ -35,7 +35,8 @@ class ServiceProcess(Closing):
     """``pdg service`` serving ``law`` over zenoh (the embedded loopback listener on ``port``)
     or UDP (127.0.0.1:``port``), started on construction.
 
-    Signed with ``key_file``, or with the environment's key when that is ``None``; unsigned
+    Signed with one key per vehicle from ``keystore`` (``pdg credentials``' ``guidance/``),
+    else with ``key_file``, or with the environment's key when that is ``None``; unsigned
     (``--insecure-no-signing``) when ``signed`` is False. ``<name>.toml``, ``<name>.log`` and
     ``<name>.json`` (stats) are written in ``workdir``; ``config_path`` replaces the TOML (and
     ``law``). ``env`` is the process's environment (default: this one's). As a context manager
@@ -50,6 +51,7 @@ class ServiceProcess(Closing):
         *,
         law: str = DEFAULT_LAW,
         key_file: Path | None = None,
+        keystore: Path | None = None,
         signed: bool = True,
         transport: Literal["zenoh", "udp"] = "zenoh",
         name: str = "service",
@@ -69,6 +71,8 @@ class ServiceProcess(Closing):
             cmd += ["--port", str(port)]
         if not signed:
             cmd += ["--insecure-no-signing"]
+        elif keystore is not None:
+            cmd += ["--keystore", str(keystore)]
         elif key_file is not None:
             cmd += ["--key-file", str(key_file)]
         cmd += ["--stats", str(self.stats_path)]
@@ -83,12 +87,13 @@ class ServiceProcess(Closing):
     def close(self) -> None:
         self.stop()
 
-    def wait_up(self, timeout_s: float = 30.0) -> None:
-        """Return once the service's loop runs; raise with its log if it died or never did."""
-        wait_for_line(self.process, self.log_path, UP_LINE, timeout_s, "service")
+    def wait_up(self, timeout_s: float = 30.0, poll_s: float = 0.05) -> None:
+        """Return once the service's loop runs (its log read every ``poll_s``); raise with
+        its log if it died or never did."""
+        wait_for_line(self.process, self.log_path, UP_LINE, timeout_s, "service", poll_s)
 
     def kill(self) -> None:
-        """SIGKILL now: no stats are written, as after a crash."""
+        """SIGKILL now, as a crash: the stats file keeps what it held up to a second before."""
         self.process.kill()
         self.process.wait()
 
@@ -106,20 +111,26 @@ class ServiceProcess(Closing):
         return rc, time.monotonic() - start
 
     def stats(self) -> dict[str, Any]:
-        """The ``--stats`` JSON it wrote on exit (empty if it wrote none)."""
+        """The ``--stats`` JSON as it last wrote it: every second while it runs, and on exit
+        (empty if it wrote none)."""
         return json.loads(self.stats_path.read_text()) if self.stats_path.exists() else {}
 
 
 def wait_for_line(
-    process: subprocess.Popen[bytes], log_path: Path, line: str, timeout_s: float, what: str
+    process: subprocess.Popen[bytes],
+    log_path: Path,
+    line: str,
+    timeout_s: float,
+    what: str,
+    poll_s: float = 0.05,
 ) -> None:
-    """Return once ``line`` is in ``process``'s log; raise with the log if it died first or
-    never wrote it (``what``: the process's name in the message)."""
+    """Return once ``line`` is in ``process``'s log (read every ``poll_s``); raise with the
+    log if it died first or never wrote it (``what``: the process's name in the message)."""
     deadline = time.monotonic() + timeout_s
     while line not in log_path.read_text():
         if process.poll() is not None or time.monotonic() > deadline:
             raise RuntimeError(f"{what} did not start:\n" + log_path.read_text())
-        time.sleep(0.05)
+        time.sleep(poll_s)
 
 
 @contextlib.contextmanager

@@ -8,8 +8,10 @@ The loop is a batched tick: it waits for traffic, takes everything queued, admit
 through its vehicle's gate, steps each law once over all the vehicles that fly it
 (:class:`~service.law_group.LawGroup`), and sends every answer of the tick together.
 Nothing that arrives can raise out of the loop: bad frames and bad states are counted by
-reason and reported with STATUSTEXT. Each vehicle's HEARTBEAT keeps its own phase in the
-period, spread over it, so the service never stops to greet a whole fleet at once.
+reason (and peer), logged as rate-limited warnings, and reported with STATUSTEXT to the
+vehicles the service has sessions with (never to a source it has not authenticated). Each
+vehicle's HEARTBEAT keeps its own phase in the period, spread over it, so the service never
+stops to greet a whole fleet at once.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.link import MavlinkLink, Received
+from protocol.link import MAX_PEERS_COUNTED, OTHER_PEERS, MavlinkLink, Received, Rejection
 from protocol.messages import (
     Announcement,
     Command,
@@ -42,6 +44,7 @@ from protocol.messages import (
     StatusText,
     VehicleState,
 )
+from protocol.rate_limit import RateLimitedCounts
 from service.config import ServiceConfig
 from service.guidance import make_law
 from service.guidance.batch import ObservationBatch
@@ -52,6 +55,16 @@ log = logging.getLogger(__name__)
 
 MAV_SEVERITY_WARNING = 4
 STATUS_INTERVAL_S = 1.0
+"""At most one STATUSTEXT per vehicle, and one warning per (peer, reason), in this time [s]."""
+STATS_INTERVAL_S = 1.0
+"""How often :meth:`GuidanceServer.serve` hands its counters to ``report`` [s]."""
+KEY_MISMATCH_FRAMES = 3
+"""A peer never heard correctly whose frames failed the signature check this often is said
+to hold another key."""
+SYSTEM_ID_LEASE_S = 3.0
+"""How long a vehicle keeps its system id against another that claims it, after it was last
+heard [s]; a vehicle silent for longer (its process gone, or restarted on a new UDP port) gives
+it up to the claimant."""
 MAX_BATCH = 1024
 """At most this many queued messages are taken in at once (and searched for superseded
 states)."""
@@ -76,13 +89,18 @@ class Peer:
     superseded: int = 0  # states skipped because a newer one was already queued
     first_state_s: float | None = None  # sim time of the first state this service received
     first_setpoint_s: float | None = None  # sim time of the first state it answered
+    refused_state: VehicleState | None = None
+    """The latest state refused for want of a session: answered as soon as the announcement
+    opens one (after a service restart, in the sample the vehicle re-announces, not the next)."""
+    last_heard_s: float = -1e9  # service clock when it last spoke as its system id
+    component_id: int = 1  # of the first frame heard: with the system id, its MAVLink source
 
 
 @dataclass(frozen=True)
 class ServiceStats:
     """What a service run did: vehicles heard, setpoints sent, and every rejection by reason
-    (per vehicle for state checks, per link for undecodable frames); wall times are monotonic
-    seconds of the service process."""
+    (per vehicle for state checks; for undecodable frames per link and per peer); wall times
+    are monotonic seconds of the service process."""
 
     vehicles: int
     setpoints: int
@@ -91,6 +109,9 @@ class ServiceStats:
     first_state_s: dict[str, float | None]
     first_setpoint_s: dict[str, float | None]
     decode_rejections: dict[str, int]
+    decode_rejections_by_peer: dict[str, dict[str, int]]
+    intake_drops: dict[str, int]
+    """Datagrams the transport dropped before decoding, by reason (UDP's guarded intake)."""
     errors: dict[str, int]
 
     def as_dict(self) -> dict[str, Any]:
@@ -111,13 +132,42 @@ class GuidanceServer:
         """(due time, discovery index, vehicle): a heap, one entry per vehicle."""
         self._groups: dict[tuple[str, str], LawGroup] = {}
         self._outgoing: list[tuple[Message, str, int]] = []
+        self._system_holders: dict[tuple[int, int], Peer] = {}
+        """The vehicle that speaks as each (system, component) (:meth:`_holds_system_id`)."""
+        self._warnings: RateLimitedCounts[tuple[str, str, str]] = RateLimitedCounts(
+            STATUS_INTERVAL_S, clock
+        )
+        """Rejections held for the next warning, by ("frame" or "message", peer, reason)."""
+        self._claimed_system: dict[str, int | None] = {}
+        """The system id the last refused frame of each peer claimed (for the warning)."""
+        self._peers_are_vehicles = bool(getattr(link.transport, "names_peers", False))
+        """Whether a peer is a vehicle's own key (zenoh) rather than a source address (UDP).
+        Only then does a vehicle whose key differs get a HEARTBEAT with each warning about it,
+        signed with the key this service holds, so that it can say why it is not started; a
+        source address that has not authenticated itself is never answered."""
+        link.on_reject = self._on_frame_rejected
 
     # -- the loop --------------------------------------------------------------------------
-    def serve(self, stop: threading.Event, poll_s: float = 0.05) -> None:
-        """Run until ``stop`` is set. Returns within about ``poll_s`` of it."""
+    def serve(
+        self,
+        stop: threading.Event,
+        poll_s: float = 0.05,
+        report: Callable[[ServiceStats], None] | None = None,
+    ) -> None:
+        """Run until ``stop`` is set. Returns within about ``poll_s`` of it. ``report``, if
+        given, is handed the counters every :data:`STATS_INTERVAL_S` while it runs."""
         log.info("guidance service up (default law %s)", self.config.default_law)
+        next_report_s = self._clock()
         while not stop.is_set():
             self._heartbeat()
+            now = self._clock()
+            if report is not None and now >= next_report_s:
+                next_report_s = now + STATS_INTERVAL_S
+                try:
+                    report(self.stats())
+                except Exception:
+                    self.errors["report"] += 1
+                    log.exception("stats report failed")
             try:
                 batch = self.link.recv_many(poll_s, MAX_BATCH)
             except Exception:
@@ -125,21 +175,30 @@ class GuidanceServer:
                 log.exception("transport error")
                 continue
             self.tick(batch)
+            for key, count in self._warnings.due():
+                self._warn(*key, count)
         log.info("guidance service stopping: %s", self.stats())
 
     def tick(self, batch: list[Received]) -> None:
         """Handle one batch of received messages: every state admitted is stepped with the
         others of its law group in one ``step_many``, and all the answers go out together."""
         states: dict[LawGroup, list[tuple[Peer, VehicleState]]] = {}
+        now = self._clock()
         for rx in self._superseding(batch):
             try:
                 peer = self._peer(rx)
+                if not self._holds_system_id(peer, now):
+                    self._reject(peer, "system_id_in_use")
+                    continue
                 if isinstance(rx.message, VehicleState) and rx.system_id == peer.system_id:
-                    admitted = self._admit_state(peer, rx.message)
-                    if admitted is not None:
-                        states.setdefault(admitted.group, []).append((peer, rx.message))
+                    state: VehicleState | None = rx.message
                 else:
                     self._handle(peer, rx)
+                    state = self._answerable_refused_state(peer)
+                if state is not None:
+                    admitted = self._admit_state(peer, state)
+                    if admitted is not None:
+                        states.setdefault(admitted.group, []).append((peer, state))
             except Exception:  # never let one message take the service down
                 self.errors["handler"] += 1
                 log.exception("error handling %s from %s", type(rx.message).__name__, rx.peer)
@@ -184,7 +243,14 @@ class GuidanceServer:
         now, period = self._clock(), self.config.heartbeat_s
         while self._heartbeats and self._heartbeats[0][0] <= now:
             due, index, name = self._heartbeats[0]
-            self.link.send(Heartbeat(is_guidance=True, active=self.peers[name].started), name)
+            peer = self.peers[name]
+            try:  # addressed to its system: with one key per vehicle, that picks the key
+                self.link.send(
+                    Heartbeat(is_guidance=True, active=peer.started), name, peer.system_id
+                )
+            except Exception:  # one vehicle's heartbeat never stops the others, or the loop
+                self.errors["heartbeat"] += 1
+                log.exception("heartbeat to %s failed", name)
             due += period * (math.floor((now - due) / period) + 1)  # next in phase after now
             heapq.heapreplace(self._heartbeats, (max(due, now + 1e-9), index, name))
 
@@ -192,12 +258,32 @@ class GuidanceServer:
     def _peer(self, rx: Received) -> Peer:
         peer = self.peers.get(rx.peer)
         if peer is None:
-            peer = self.peers[rx.peer] = Peer(rx.peer, rx.system_id)
+            peer = self.peers[rx.peer] = Peer(rx.peer, rx.system_id, component_id=rx.component_id)
             index = len(self.peers) - 1
             phase = (index * GOLDEN_FRACTION) % 1.0 * self.config.heartbeat_s
             heapq.heappush(self._heartbeats, (self._clock() + phase, index, rx.peer))
             log.info("discovered vehicle %s (system %d)", rx.peer, rx.system_id)
         return peer
+
+    def _holds_system_id(self, peer: Peer, now: float) -> bool:
+        """Whether ``peer`` may speak as its MAVLink source (system and component id, as it
+        first spoke): no other vehicle heard within :data:`SYSTEM_ID_LEASE_S` holds it. A second
+        vehicle with the same ids (another process numbering its vehicles alike) is refused
+        until the first has been silent that long."""
+        source = (peer.system_id, peer.component_id)
+        holder = self._system_holders.get(source)
+        if (
+            holder is not None
+            and holder is not peer
+            and now - holder.last_heard_s < SYSTEM_ID_LEASE_S
+        ):
+            return False
+        if holder is not peer:
+            self._system_holders[source] = peer
+            if holder is not None:
+                log.info("system %d: %s takes over from %s", peer.system_id, peer.name, holder.name)
+        peer.last_heard_s = now
+        return True
 
     def _handle(self, peer: Peer, rx: Received) -> None:
         """Any message but an admissible state."""
@@ -241,6 +327,7 @@ class GuidanceServer:
             peer.first_state_s = msg.time_s
         session = peer.session
         if session is None:
+            peer.refused_state = msg
             self._reject(peer, "no_announcement")
             now = self._clock()
             if now - peer.last_request_s >= 0.5:  # a restarted service asks, at a bounded rate
@@ -253,6 +340,14 @@ class GuidanceServer:
             self._reject(peer, reason)
             return None
         return session
+
+    def _answerable_refused_state(self, peer: Peer) -> VehicleState | None:
+        """``peer``'s refused state once it has a session, taken so that it is admitted once."""
+        state = peer.refused_state
+        if state is None or peer.session is None:
+            return None
+        peer.refused_state = None
+        return state
 
     def _step_group(self, group: LawGroup, members: list[tuple[Peer, VehicleState]]) -> None:
         """One ``step_many`` for the admitted states of ``group``'s vehicles, and their
@@ -283,10 +378,57 @@ class GuidanceServer:
 
     def _reject(self, peer: Peer, reason: str) -> None:
         peer.rejections[reason] += 1
+        count = self._warnings.add(("message", peer.name, reason))
+        if count:
+            self._warn("message", peer.name, reason, count)
+        self._status(peer, f"guidance rejected state: {reason}")
+
+    def _on_frame_rejected(self, rejection: Rejection) -> None:
+        """A frame the link refused: a rate-limited warning, and a STATUSTEXT when it came on
+        the link of a vehicle with a session (a source never heard correctly is told nothing).
+        Sources are warned about one by one up to :data:`MAX_PEERS_COUNTED` of them, the rest
+        together, so that a flood from ever new source addresses keeps nothing per source."""
+        label = rejection.peer
+        crowded = len(self._claimed_system) >= MAX_PEERS_COUNTED
+        if crowded and label not in self._claimed_system and label not in self.peers:
+            label = OTHER_PEERS
+        self._claimed_system[label] = rejection.system_id
+        count = self._warnings.add(("frame", label, rejection.reason))
+        if count:
+            self._warn("frame", label, rejection.reason, count)
+        peer = self.peers.get(rejection.peer)
+        if peer is not None and peer.session is not None:
+            self._status(peer, f"guidance rejected frame: {rejection.reason}")
+
+    def _status(self, peer: Peer, text: str) -> None:
+        """A warning STATUSTEXT to ``peer``, at most one per :data:`STATUS_INTERVAL_S`."""
         now = self._clock()
         if now - peer.last_status_s >= STATUS_INTERVAL_S:
             peer.last_status_s = now
-            self._send(StatusText(MAV_SEVERITY_WARNING, f"guidance rejected state: {reason}"), peer)
+            self._send(StatusText(MAV_SEVERITY_WARNING, text), peer)
+
+    def _warn(self, kind: str, peer: str, reason: str, count: int) -> None:
+        """The warning for ``count`` rejections of ``reason`` from ``peer`` since the last one;
+        for a peer never heard correctly whose frames keep failing the signature check, it
+        says that the key differs."""
+        if kind == "message":
+            log.warning("rejected %d message(s) from vehicle %s: %s", count, peer, reason)
+            return
+        system = self._claimed_system.get(peer)
+        source = peer if system is None else f"{peer} (system {system})"
+        counts = self.link.peer_rejections.get(peer)
+        failed = 0 if counts is None else counts["bad_signature"]
+        if reason == "bad_signature" and peer not in self.peers and failed >= KEY_MISMATCH_FRAMES:
+            log.warning(
+                "rejected %d frame(s) from vehicle %s: bad_signature: its frames keep failing "
+                "the signature check: its key differs from the one this service holds",
+                count,
+                source,
+            )
+            if self._peers_are_vehicles:  # so that the vehicle can tell too (see __init__)
+                self._outgoing.append((Heartbeat(is_guidance=True, active=False), peer, 0))
+            return
+        log.warning("rejected %d frame(s) from %s: %s", count, source, reason)
 
     def stats(self) -> ServiceStats:
         peers = self.peers.values()
@@ -298,5 +440,7 @@ class GuidanceServer:
             first_state_s={p.name: p.first_state_s for p in peers},
             first_setpoint_s={p.name: p.first_setpoint_s for p in peers},
             decode_rejections=dict(self.link.rejections),
+            decode_rejections_by_peer={p: dict(c) for p, c in self.link.peer_rejections.items()},
+            intake_drops=self.link.intake_drops,
             errors=dict(self.errors),
         )

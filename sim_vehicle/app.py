@@ -4,7 +4,7 @@ faults`` beneath): one lander per initial condition, its link, tlog and summary.
 All vehicles of one process share one zenoh session and fly on one thread when their transports
 allow (:mod:`sim_vehicle.fleet`). Each writes ``<name>.tlog``, ``<name>.json`` (a
 :class:`FlightSummary`, with the same outcome fields as ``pdg simulate``) and ``<name>.npz``
-(its trajectory).
+(its trajectory), the last two checkpointed as it flies (:mod:`sim_vehicle.checkpoint`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import IO, Any, Literal
 
 import numpy as np
 
@@ -26,8 +26,10 @@ from protocol import links
 from protocol.faults import FaultyTransport
 from protocol.link import MavlinkLink
 from protocol.links import LinkOptions, vehicle_codec, vehicle_transport
+from protocol.signing import Signing
 from protocol.zenoh_transport import ZenohFleetInbox, open_session
 from service.guidance import DEFAULT_LAW
+from sim_vehicle.checkpoint import CheckpointSchedule, replace_atomically
 from sim_vehicle.closed_loop import ic_rng
 from sim_vehicle.failsafe import FailsafeConfig
 from sim_vehicle.fleet import can_fly_together, fly_fleet
@@ -36,6 +38,7 @@ from sim_vehicle.runtime import FlightError, VehicleConfig, VehicleRuntime, Vehi
 from sim_vehicle.scenario import InitialState, Scenario, load_scenario
 from sim_vehicle.site import LandingSite
 from sim_vehicle.tlog import TlogWriter
+from sim_vehicle.vehicle_files import check_name_prefix, check_vehicle_files
 
 log = logging.getLogger(__name__)
 
@@ -70,16 +73,24 @@ class VehicleRunConfig:
     site: LandingSite | None = None
     """The landing site ground stations see; None: the scenario's ``[site]``."""
 
+    def __post_init__(self) -> None:
+        check_name_prefix(self.name_prefix)
+
 
 def vehicle_name(prefix: str, case_id: int, ic: int) -> str:
     return f"{prefix}-c{case_id}-{ic:02d}"
 
 
 def ground_station(
-    config: VehicleRunConfig, scenario: Scenario, ic: int, system_id: int
+    config: VehicleRunConfig,
+    scenario: Scenario,
+    ic: int,
+    system_id: int,
+    key: bytes | None = None,
 ) -> contextlib.AbstractContextManager[GroundStation | None]:
     """Vehicle ``ic``'s ground-tool endpoint, streaming to ``gcs_udp`` port + ``ic``, not yet
-    started; or none."""
+    started; or none. Signed with the vehicle's own ``key`` when it has one, else like the
+    guidance link."""
     if config.gcs_udp is None:
         return contextlib.nullcontext()
     host, port = config.gcs_udp
@@ -92,7 +103,9 @@ def ground_station(
     else:  # a GCS on another machine: listen on every interface for its requests
         bind = ("0.0.0.0", 0)
     params = ground_params(system_id, config.hold_s, scenario)
-    signing = config.link.signing(GROUND_LINK_ID)  # signed like the guidance link, or not
+    signing = (
+        Signing(key, GROUND_LINK_ID) if key is not None else config.link.signing(GROUND_LINK_ID)
+    )
     vehicle = GroundVehicle.of(scenario)
     return GroundStation(
         system_id, bind, (host, port + ic), signing, params=params, vehicle=vehicle
@@ -144,18 +157,42 @@ class FlightSummary:
 
 @dataclass
 class Flight:
-    """One vehicle of a run: its runtime, and what its summary gets when it ends."""
+    """One vehicle of a run: its runtime, and the summary and trajectory it writes, as
+    checkpoints while it flies (:meth:`checkpoint_if_due`) and finally when it ends
+    (:meth:`finish`)."""
 
     config: VehicleRunConfig
     initial: InitialState
     runtime: VehicleRuntime
     ground: GroundStation | None
     started_s: float
+    checkpoints: CheckpointSchedule = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.checkpoints = CheckpointSchedule.spread(
+            time.monotonic(), self.runtime.config.system_id
+        )
+
+    def checkpoint_if_due(self) -> None:
+        """Write the flight so far, marked incomplete, when a checkpoint is due or the descent
+        has just flown its last sample; a failed write is logged, and the flight flies on."""
+        if not (self.runtime.lander.done or self.checkpoints.due(time.monotonic())):
+            return
+        try:
+            self._write(self._summary(), complete=False)
+        except OSError as err:
+            log.warning("%s: checkpoint not written: %s", self.runtime.config.name, err)
 
     def finish(self) -> FlightSummary:
-        """Write the vehicle's JSON summary and trajectory; return the summary."""
+        """Write the vehicle's final JSON summary and trajectory; return the summary."""
+        self.config.out_dir.mkdir(parents=True, exist_ok=True)
+        summary = self._summary()
+        self._write(summary, complete=True)
+        return summary
+
+    def _summary(self) -> FlightSummary:
         config, runtime = self.config, self.runtime
-        summary = FlightSummary(
+        return FlightSummary(
             vehicle=runtime.summary(),
             law=config.law_label,
             initial=self.initial,
@@ -163,19 +200,23 @@ class Flight:
             ground=None if self.ground is None else _ground_record(self.ground),
             link_faults=links.link_fault_summary(runtime.link.transport),
         )
-        path = config.out_dir / f"{runtime.config.name}.json"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(summary.as_dict(), indent=1) + "\n")
-        tr = runtime.lander.trajectory()
-        np.savez(
-            config.out_dir / f"{runtime.config.name}.npz",
-            t_s=tr.t_s,
-            r_m=tr.r_m,
-            v_m_s=tr.v_m_s,
-            mass_kg=tr.mass_kg,
-            force_n=tr.force_n,
-        )
-        return summary
+
+    def _write(self, summary: FlightSummary, complete: bool) -> None:
+        """Replace ``<name>.npz`` (the trajectory), then ``<name>.json`` (``summary``, whether
+        it is ``complete``, and the sim time it reaches, ``sim_t_s``), so that the trajectory
+        on disk always reaches the summary's sim time."""
+        lander, name = self.runtime.lander, self.runtime.config.name
+        tr = lander.trajectory()
+
+        def write_trajectory(file: IO[bytes]) -> None:
+            np.savez(
+                file, t_s=tr.t_s, r_m=tr.r_m, v_m_s=tr.v_m_s, mass_kg=tr.mass_kg, force_n=tr.force_n
+            )
+
+        replace_atomically(self.config.out_dir / f"{name}.npz", write_trajectory)
+        record = {**summary.as_dict(), "complete": complete, "sim_t_s": lander.state.t_s}
+        text = (json.dumps(record, indent=1) + "\n").encode()
+        replace_atomically(self.config.out_dir / f"{name}.json", lambda f: f.write(text))
 
 
 def _ground_record(station: GroundStation) -> dict[str, Any]:
@@ -195,8 +236,12 @@ def open_flight(
 ) -> Flight:
     """Open vehicle ``ic``'s tlog, transport and ground endpoint on ``stack``."""
     name = vehicle_name(config.name_prefix, config.case_id, ic)
+    check_vehicle_files(config.out_dir, name)
+    identity = links.vehicle_identity(config.link, name)
     system_id = config.first_system_id + ic
-    if config.system_ids is not None and config.ics is not None:
+    if identity is not None:  # its own: allocated with the fleet's credentials
+        system_id = identity.key.system_id
+    elif config.system_ids is not None and config.ics is not None:
         system_id = config.system_ids[config.ics.index(ic)]
     vc = VehicleConfig(
         name=name,
@@ -215,9 +260,11 @@ def open_flight(
     initial = scenario.case(config.case_id).initial_states[ic]
     started = time.perf_counter()
     tlog = stack.enter_context(TlogWriter(config.out_dir / f"{name}.tlog"))
-    transport = vehicle_transport(config.link, name, session, fleet_inbox)
+    login = None if identity is None else identity.login
+    transport = vehicle_transport(config.link, name, session, fleet_inbox, login)
     stack.enter_context(transport)
-    ground = stack.enter_context(ground_station(config, scenario, ic, system_id))
+    own_key = None if identity is None else identity.key.key
+    ground = stack.enter_context(ground_station(config, scenario, ic, system_id, own_key))
     if ground is not None:
         ground.start()  # visible from now on, in standby
         host, port = ground.local_address
@@ -225,19 +272,25 @@ def open_flight(
     # downlink faults on what the vehicle sends, uplink on what it receives; the wrapper owns
     # only ``transport``, which the stack closes.
     faulty = links.with_link_faults(config.link, transport, link_fault_rng(config, ic))
-    link = MavlinkLink(faulty, vehicle_codec(config.link, system_id), tlog.write)
+    link = MavlinkLink(faulty, vehicle_codec(config.link, system_id, identity), tlog.write)
+
+    def after_sample() -> None:  # each flown sample: the tlog flushed, the files checkpointed
+        tlog.flush()
+        flight.checkpoint_if_due()
+
     runtime = VehicleRuntime(
         vc,
         scenario,
         initial,
         link,
         ic_rng(config.seed, config.case_id, ic),
-        after_sample=tlog.flush,
+        after_sample=after_sample,
         ground=ground,
     )
     if isinstance(faulty, FaultyTransport):  # outages are placed on the descent's sim clock
         faulty.set_outage_clock(lambda: runtime.descent_time_s)
-    return Flight(config, initial, runtime, ground, started)
+    flight = Flight(config, initial, runtime, ground, started)
+    return flight
 
 
 def per_case(config: VehicleRunConfig, case_ids: Sequence[int] | None) -> list[VehicleRunConfig]:
@@ -247,7 +300,7 @@ def per_case(config: VehicleRunConfig, case_ids: Sequence[int] | None) -> list[V
     ids = [c.id for c in scenario.cases] if case_ids is None else list(case_ids)
     out, next_id = [], config.first_system_id
     for case_id in ids:
-        ics = _ics_of(config.ics, scenario, case_id, config.gcs_udp)
+        ics = ics_of(config.ics, scenario, case_id, config.gcs_udp)
         out.append(
             replace(
                 config,
@@ -260,7 +313,7 @@ def per_case(config: VehicleRunConfig, case_ids: Sequence[int] | None) -> list[V
     return out
 
 
-def _ics_of(
+def ics_of(
     ics: tuple[int, ...] | None,
     scenario: Scenario,
     case_id: int,
@@ -309,12 +362,13 @@ def fly_runs(
             scenario = replace(scenario, disturbance=scenario.disturbance.off)
         if config.site is not None:
             scenario = replace(scenario, site=config.site)
-        ics = _ics_of(config.ics, scenario, config.case_id, config.gcs_udp)
+        ics = ics_of(config.ics, scenario, config.case_id, config.gcs_udp)
         planned.extend((config, scenario, ic) for ic in ics)
     first = configs[0]
     with contextlib.ExitStack() as stack:
         session, inbox = None, None
-        if first.link.transport == "zenoh":
+        # one session for all, unless each vehicle has its own zenoh identity
+        if first.link.transport == "zenoh" and first.link.credentials is None:
             session = open_session(first.link.zenoh("vehicle"))
             stack.callback(session.close)
             inbox = stack.enter_context(ZenohFleetInbox(session))

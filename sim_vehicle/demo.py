@@ -1,16 +1,20 @@
 """``pdg demo``: the guidance service and one SITL vehicle per IC of a case, over the protocol.
 
 With no set-up: zenoh in peer mode on loopback (the service listens, the vehicles connect),
-multicast scouting off, no router, no Docker; MAVLink 2 signed with $PDG_MAVLINK_KEY or, when
-that is unset, a fresh key written to ``OUT/mavlink.key`` (mode 0600). The service runs as its
-own process; the vehicles fly as threads of this one. Prints the ``pdg simulate`` table and
-writes tlogs, JSON and plots into the output folder. Exits 0 only if every vehicle landed.
+scouting and gossip off, no router, no Docker. Closed by default: every vehicle has its own
+identity, made fresh for the run in ``OUT/credentials`` (``pdg credentials``): its own MAVLink 2
+signing key and system id, and its own zenoh login; the service holds the keystore, admits only
+those logins to its listener and lets each vehicle put only its own state and hear only its own
+setpoints. The service runs as its own process; the vehicles fly as threads of this one.
+Prints the ``pdg simulate`` table and writes tlogs, JSON and plots into the output folder.
+Exits 0 only if every vehicle landed.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import shutil
 import sys
 import threading
 from collections import Counter
@@ -20,8 +24,8 @@ from typing import Literal
 
 import numpy as np
 
+from protocol.credentials import write_fleet_credentials
 from protocol.faults import LinkFaults
-from protocol.keyfile import run_key_file
 from protocol.links import LinkOptions
 from service.guidance import DEFAULT_LAW
 from service.launcher import ServiceProcess, free_port
@@ -64,12 +68,12 @@ def run(config: DemoConfig) -> int:
     out = config.out_dir
     out.mkdir(parents=True, exist_ok=True)
     port = free_port()
-    key_file = run_key_file(out)
+    credentials = out / "credentials"
     link = LinkOptions(
         transport=config.transport,
         port=port,
         udp_service=("127.0.0.1", port),
-        key_file=key_file,
+        credentials=credentials / "vehicles",
         uplink_faults=config.uplink_faults,
         downlink_faults=config.downlink_faults,
     )
@@ -84,8 +88,11 @@ def run(config: DemoConfig) -> int:
         link=link,
     )
     runs = per_case(vehicles, config.cases)
+    shutil.rmtree(credentials, ignore_errors=True)  # the last run's identities
+    names = [vehicle_name(r.name_prefix, r.case_id, ic) for r in runs for ic in r.ics or ()]
+    write_fleet_credentials(credentials, names)
     with ServiceProcess(
-        out, port, law=config.law, key_file=key_file, transport=config.transport
+        out, port, law=config.law, keystore=credentials / "guidance", transport=config.transport
     ) as service:
         per_run = fly_runs(runs, threading.Event())
     scenario = load_scenario(config.scenario_path)

@@ -1,16 +1,19 @@
 """``pdg faults``: what flight-link faults do to a descent, swept over a grid.
 
-Three sections, each one realtime run of one ``pdg service`` process and a fleet of SITL
-landers over zenoh (the ``pdg demo`` embedding), every cell flying its own landers:
+Three sections, each a realtime run of one ``pdg service`` process and a fleet of SITL
+landers over zenoh (the ``pdg demo`` embedding; the restart also a run over UDP), every cell
+flying its own landers:
 
 - ``grid``: Bernoulli loss x one-way latency (uniform jitter of +-``jitter_fraction`` of it),
   both directions;
 - ``outages``: a total link outage (both directions) of each duration, at the two worst
   moments: the early saturated phase (from ``EARLY_OUTAGE_START_S``) and the final approach
   (ending at tf). Outage windows are on the descent's sim clock;
-- ``restart``: the service is killed (SIGKILL) mid-descent and started again; the figure is
-  how many control samples pass from the first state the new process receives to the vehicle
-  flying its setpoints again.
+- ``restart``: the service is killed (SIGKILL) mid-descent and started again, once over each
+  of :data:`RESTART_TRANSPORTS`; the figures are the time from the new
+  process being up (its loop running) to every lander guided again, the samples flown on hold
+  or fallback in that gap, and the control samples from the first state the new process
+  receives to the vehicle flying its setpoints again.
 
 Writes ``sweep.json`` (every cell's summary and every vehicle's record), ``sweep.md`` (tables)
 and ``plots/grid.png`` (heat maps of landed rate, worst miss and mean fuel ratio).
@@ -19,31 +22,43 @@ and ``plots/grid.png`` (heat maps of landed rate, worst miss and mean fuel ratio
 from __future__ import annotations
 
 import json
+import logging
 import math
+import socket
 import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, Literal, TextIO
 
 from pdg_errors import ConfigError
 from protocol.faults import LinkFaults
 from protocol.keyfile import run_key_file
 from protocol.links import LinkOptions
+from protocol.udp_transport import format_peer
 from service.guidance import DEFAULT_LAW
 from service.launcher import ServiceProcess, free_port
 from sim_vehicle.app import VehicleRunConfig, fly_runs
+from sim_vehicle.failsafe import Mode, select_mode
 from sim_vehicle.reference import add_fuel_ratios, reference_fuels
 from sim_vehicle.runtime import VehicleRuntime
 from sim_vehicle.scenario import Scenario, load_scenario
 from sim_vehicle.terminal_output import table_stream, write_json
 
+log = logging.getLogger(__name__)
+
 EARLY_OUTAGE_START_S = 1.0
 """Early outages start here: the guidance has begun and a hard descent is still at the box
 (case 1 IC 19 under ``critic-cone`` flies both axes saturated from 0 to 3.2 s)."""
 SECTIONS = ("grid", "outages", "restart")
+Transport = Literal["zenoh", "udp"]
+RESTART_TRANSPORTS: tuple[Transport, ...] = ("zenoh", "udp")
+"""The restart section flies once over each, the zenoh run first."""
+RECOVERY_POLL_S = 0.002
+"""How often the restart watcher looks for the new service's up line, then for each lander
+flying its setpoints [wall s]."""
 MAX_LANDERS = 249
 """Landers in one section's run: MAVLink system ids 1..249 (250 is the service)."""
 HOLD_EVENT = "setpoints stale: holding the last setpoint"
@@ -67,6 +82,7 @@ class Cell:
     jitter_ms: float = 0.0
     outage: tuple[float, float] | None = None
     moment: str | None = None
+    transport: Transport = "zenoh"
 
     def link_faults(self) -> LinkFaults | None:
         if self.section == "restart":
@@ -87,6 +103,7 @@ class Cell:
             "jitter_ms": self.jitter_ms,
             "outage_s": None if self.outage is None else list(self.outage),
             "moment": self.moment,
+            "transport": self.transport,
         }
 
 
@@ -104,6 +121,8 @@ class SweepConfig:
     jitter_fraction: float = 0.5
     outage_durations_s: tuple[float, ...] = (0.5, 1.0, 2.0, 5.0)
     restart_at_s: float = 25.0
+    restart_transports: tuple[Transport, ...] = RESTART_TRANSPORTS
+    """The restart section's runs, one per transport, in this order."""
     sections: tuple[str, ...] = SECTIONS
     scenario_path: Path | None = None
     out_dir: Path = Path("out/faults")
@@ -145,18 +164,31 @@ def cells(config: SweepConfig, tf_s: float) -> dict[str, list[Cell]]:
             )
         ]
     if "restart" in config.sections:
-        out["restart"] = [Cell("restart", f"restart-{config.restart_at_s:g}s".replace(".", "p"))]
+        at = f"{config.restart_at_s:g}".replace(".", "p")
+        out["restart"] = [
+            Cell("restart", f"restart-{at}s-{transport}", transport=transport)
+            for transport in config.restart_transports
+        ]
     return out
 
 
 # -- the service processes -------------------------------------------------------------------
 class RestartableService:
-    """The section's ``pdg service``; :meth:`restart` kills it (SIGKILL) and starts the next
-    generation on the same port. Generation n writes ``service-<n>.log`` and its stats to
-    ``service-<n>.json``."""
+    """A run's ``pdg service`` over ``transport``; :meth:`restart` kills it (SIGKILL) and starts
+    the next generation on the same port. Generation n writes ``<name>-<n>.log`` and its stats
+    to ``<name>-<n>.json``."""
 
-    def __init__(self, out: Path, port: int, law: str, key_file: Path | None) -> None:
+    def __init__(
+        self,
+        out: Path,
+        port: int,
+        law: str,
+        key_file: Path | None,
+        transport: Transport = "zenoh",
+        name: str = "service",
+    ) -> None:
         self._out, self._port, self._law, self._key_file = out, port, law, key_file
+        self._transport, self._name = transport, name
         self.generations: list[ServiceProcess] = []
         self._start()
 
@@ -167,7 +199,8 @@ class RestartableService:
                 self._port,
                 law=self._law,
                 key_file=self._key_file,
-                name=f"service-{len(self.generations) + 1}",
+                transport=self._transport,
+                name=f"{self._name}-{len(self.generations) + 1}",
             )
         )
 
@@ -175,17 +208,38 @@ class RestartableService:
         self.generations[-1].kill()
         self._start()
 
+    def wait_up(self) -> float:
+        """Wait for the newest generation's loop to run; the monotonic time it was seen up."""
+        self.generations[-1].wait_up(poll_s=RECOVERY_POLL_S)
+        return time.monotonic()
+
     def stop(self) -> None:
         self.generations[-1].stop()
 
     def stats(self, generation: int) -> dict[str, Any]:
+        """Generation ``generation``'s stats (empty if it never ran)."""
+        if generation > len(self.generations):
+            return {}
         return self.generations[generation - 1].stats()
 
 
+@dataclass
+class Recovery:
+    """What the restart watcher saw: when the new service's loop was up and when each lander
+    flew its setpoints again (monotonic seconds), each lander's descent time at the first (sim
+    seconds), and the name the service knows each lander by (:func:`service_peer`)."""
+
+    up_s: float | None = None
+    descent_at_up_s: dict[str, float | None] = field(default_factory=dict)
+    guided_s: dict[str, float] = field(default_factory=dict)
+    service_peers: dict[str, str] = field(default_factory=dict)
+
+
 def restart_when(
-    services: RestartableService, at_s: float, stop: threading.Event
+    services: RestartableService, at_s: float, stop: threading.Event, recovery: Recovery
 ) -> Callable[[list[VehicleRuntime]], None]:
-    """A fleet watcher that restarts the service once every lander has flown ``at_s``."""
+    """A fleet watcher that restarts the service once every lander has flown ``at_s``, then
+    times the recovery into ``recovery`` (:func:`watch_recovery`)."""
 
     def watch(runtimes: list[VehicleRuntime]) -> None:
         while not stop.is_set():
@@ -194,27 +248,106 @@ def restart_when(
                 return
             if all(t is not None and t >= at_s for t in times):
                 services.restart()
+                watch_recovery(services, runtimes, stop, recovery)
                 return
             time.sleep(0.01)
 
     return watch
 
 
+def watch_recovery(
+    services: RestartableService,
+    runtimes: list[VehicleRuntime],
+    stop: threading.Event,
+    recovery: Recovery,
+) -> None:
+    """Fill ``recovery``: wait for the restarted service to be up, then look at every lander
+    each :data:`RECOVERY_POLL_S` until it flies its setpoints again (the failsafe's GUIDED),
+    finishes, or ``stop`` is set."""
+    try:
+        recovery.up_s = services.wait_up()
+    except RuntimeError as err:
+        log.warning("the restarted service: %s", err)
+        return
+    recovery.descent_at_up_s = {r.config.name: r.descent_time_s for r in runtimes}
+    recovery.service_peers = {r.config.name: service_peer(r) for r in runtimes}
+    waiting = list(runtimes)
+    while waiting and not stop.is_set():
+        now = time.monotonic()
+        for runtime in list(waiting):
+            if flies_guided(runtime):
+                recovery.guided_s[runtime.config.name] = now
+            elif not runtime.finished:
+                continue
+            waiting.remove(runtime)
+        time.sleep(RECOVERY_POLL_S)
+
+
+def service_peer(runtime: VehicleRuntime) -> str:
+    """The name the service knows ``runtime`` by: over UDP its source address, else its
+    vehicle name."""
+    address = getattr(runtime.link.transport, "local_address", None)
+    return runtime.config.name if address is None else format_peer(address)
+
+
+def flies_guided(runtime: VehicleRuntime) -> bool:
+    """Whether ``runtime`` flies its guidance's setpoints now (the failsafe's GUIDED)."""
+    t_s, latest = runtime.descent_time_s, runtime.latest_setpoint
+    if t_s is None or latest is None:
+        return False
+    mission = runtime.scenario.mission
+    mode = select_mode(
+        t_s, latest.time_s, runtime.config.failsafe, mission.dt_s, mission.tf_s - t_s
+    )
+    return mode is Mode.GUIDED
+
+
 # -- one section -----------------------------------------------------------------------------
 def fly_section(
     config: SweepConfig, section: str, section_cells: Sequence[Cell], dt_s: float
 ) -> list[list[dict[str, Any]]]:
-    """Fly every cell of ``section`` in one realtime run (control sample ``dt_s``); the vehicle
-    summaries' JSON records per cell, with the section's own fields added."""
+    """Fly every cell of ``section`` realtime (control sample ``dt_s``), the cells of each
+    transport in one run; the vehicle summaries' JSON records per cell, with the section's own
+    fields added. The runs' services are ``service-<n>`` in ``OUT/<section>``, or
+    ``service-<transport>-<n>`` when the section flies over several transports."""
     out = config.out_dir / section
     out.mkdir(parents=True, exist_ok=True)
-    port = free_port()
     key_file = run_key_file(out)
+    transports = list(dict.fromkeys(cell.transport for cell in section_cells))
+    flown: dict[str, list[dict[str, Any]]] = {}
+    for transport in transports:
+        run_cells = [cell for cell in section_cells if cell.transport == transport]
+        name = "service" if len(transports) == 1 else f"service-{transport}"
+        for cell, summaries in zip(
+            run_cells, fly_run(config, run_cells, dt_s, out, key_file, name), strict=True
+        ):
+            flown[cell.label] = summaries
+    return [flown[cell.label] for cell in section_cells]
+
+
+def fly_run(
+    config: SweepConfig,
+    run_cells: Sequence[Cell],
+    dt_s: float,
+    out: Path,
+    key_file: Path | None,
+    service_name: str,
+) -> list[list[dict[str, Any]]]:
+    """Fly ``run_cells`` (all over one transport) in one realtime run against one service
+    (``service_name``, in ``out``); the summaries per cell, with the restart's and the outages'
+    figures added."""
+    transport = run_cells[0].transport
+    port = free_port(socket.SOCK_DGRAM if transport == "udp" else socket.SOCK_STREAM)
     runs = []
-    for k, cell in enumerate(section_cells):
+    for k, cell in enumerate(run_cells):
         faults = cell.link_faults()
         link = LinkOptions(
-            port=port, key_file=key_file, uplink_faults=faults, downlink_faults=faults
+            transport=transport,
+            port=port,
+            udp_service=("127.0.0.1", port),
+            key_file=key_file,
+            uplink_faults=faults,
+            downlink_faults=faults,
         )
         runs.append(
             replace(
@@ -233,19 +366,23 @@ def fly_section(
             )
         )
     stop = threading.Event()
-    services = RestartableService(out, port, config.law, key_file)
+    recovery = Recovery()
+    services = RestartableService(out, port, config.law, key_file, transport, service_name)
     try:
-        watch = restart_when(services, config.restart_at_s, stop) if section == "restart" else None
+        watch = None
+        if any(cell.section == "restart" for cell in run_cells):
+            watch = restart_when(services, config.restart_at_s, stop, recovery)
         summaries = [[s.as_dict() for s in run] for run in fly_runs(runs, stop, watch)]
     finally:
         stop.set()
         services.stop()
-    if section == "restart":
-        for summary in summaries[0]:
-            summary["restart"] = restart_record(summary, services.stats(2), dt_s)
-    for cell, cell_summaries in zip(section_cells, summaries, strict=True):
-        if cell.outage is not None:
-            for summary in cell_summaries:
+    for cell, cell_summaries in zip(run_cells, summaries, strict=True):
+        for summary in cell_summaries:
+            if cell.section == "restart":
+                summary["restart"] = restart_record(
+                    summary, services.stats(2), dt_s, recovery, config.speed
+                )
+            if cell.outage is not None:
                 summary["failsafe_response"] = failsafe_response(summary, cell.outage[0])
     return summaries
 
@@ -264,29 +401,51 @@ def failsafe_response(summary: dict[str, Any], since_s: float) -> dict[str, floa
     return found
 
 
-def restart_record(summary: dict[str, Any], stats: dict[str, Any], dt_s: float) -> dict[str, Any]:
-    """When the restarted service first heard the vehicle, first answered it, and how many
-    control samples (of ``dt_s``) later the vehicle flew its setpoints again."""
+def restart_record(
+    summary: dict[str, Any],
+    stats: dict[str, Any],
+    dt_s: float,
+    recovery: Recovery,
+    speed: float,
+) -> dict[str, Any]:
+    """When (sim time) the restarted service was up, first heard the vehicle and first
+    answered it, and when the vehicle flew its setpoints again; how long that took from the
+    service being up (the watcher's wall seconds times ``speed``), the control samples (of
+    ``dt_s``) flown on hold or fallback from the sample in flight then, and the samples from
+    the first state the service received."""
     name = summary["vehicle"]
-    first_state = stats.get("first_state_s", {}).get(name)
-    first_setpoint = stats.get("first_setpoint_s", {}).get(name)
+    peer = recovery.service_peers.get(name, name)
+    up = recovery.descent_at_up_s.get(name)
+    guided_wall = recovery.guided_s.get(name)
+    first_state = stats.get("first_state_s", {}).get(peer)
+    first_setpoint = stats.get("first_setpoint_s", {}).get(peer)
+    since = up if up is not None else first_state
     restored = None
-    if first_state is not None:
+    if since is not None:
         restored = next(
             (
                 e["t_s"]
                 for e in summary["events"]
-                if e["event"] == RESTORED_EVENT and e["t_s"] >= first_state - 1e-9
+                if e["event"] == RESTORED_EVENT and e["t_s"] >= since - 1e-9
             ),
             None,
         )
-    samples = None if restored is None else round((restored - first_state) / dt_s)
+    up_to_guided = None
+    if recovery.up_s is not None and guided_wall is not None:
+        up_to_guided = (guided_wall - recovery.up_s) * speed
     return {
+        "up_s": up,
         "first_state_s": first_state,
         "first_setpoint_s": first_setpoint,
         "guided_again_s": restored,
-        "samples_to_guided": samples,
+        "up_to_guided_s": up_to_guided,
+        "failsafe_samples_after_up": _samples_between(up, restored, dt_s),
+        "samples_to_guided": _samples_between(first_state, restored, dt_s),
     }
+
+
+def _samples_between(since_s: float | None, until_s: float | None, dt_s: float) -> int | None:
+    return None if since_s is None or until_s is None else round((until_s - since_s) / dt_s)
 
 
 # -- figures of a cell -------------------------------------------------------------------------
@@ -299,7 +458,6 @@ def cell_summary(cell: Cell, records: list[dict[str, Any]]) -> dict[str, Any]:
             modes[mode] = modes.get(mode, 0) + count
     samples = sum(modes.values()) or 1
     ratios = [r["fuel_ratio"] for r in flown if math.isfinite(r.get("fuel_ratio", math.nan))]
-    restarts = [r["restart"]["samples_to_guided"] for r in records if "restart" in r]
 
     def worst(key: str, pick: Callable[[list[float]], float]) -> float | None:
         values = [float(r[key]) for r in flown]
@@ -327,10 +485,10 @@ def cell_summary(cell: Cell, records: list[dict[str, Any]]) -> dict[str, Any]:
     ]
     if responses:
         summary["responses"] = responses
-    if restarts:
-        summary["samples_to_guided_max"] = (
-            None if None in restarts else max(x for x in restarts if x is not None)
-        )
+    for key in ("up_to_guided_s", "failsafe_samples_after_up", "samples_to_guided"):
+        values = [r["restart"][key] for r in records if "restart" in r]
+        if values:  # the worst lander's; None when one never recovered
+            summary[f"{key}_max"] = None if None in values else max(values)
     return summary
 
 
@@ -345,7 +503,8 @@ def markdown(config: SweepConfig, results: dict[str, list[dict[str, Any]]]) -> s
         "",
         f"Generated by `pdg faults`: case {config.case_id}, ICs {list(config.ics)}, law "
         f"`{config.law}`, seed {config.seed}, realtime at speed {config.speed:g}, one service "
-        "process, zenoh peer mode on loopback. Faults in both directions. *landed* is the full "
+        "process per run over zenoh peer mode on loopback (the restart's second run over UDP). "
+        "Faults in both directions. *landed* is the full "
         "definition (cone margin >= -0.5 m at every sample, thrust box, miss <= 1 m, "
         "|v_f| <= 1 m/s). Samples: share of control samples flown GUIDED / HOLD / FALLBACK.",
         "",
@@ -373,9 +532,11 @@ def markdown(config: SweepConfig, results: dict[str, list[dict[str, Any]]]) -> s
     for s in results.get("restart", []):
         lines += [
             "",
-            f"Restart at {config.restart_at_s:g} s: the new service process guided every "
-            f"lander again within {_fmt(s.get('samples_to_guided_max'), 'd')} control samples "
-            "of the first state it received.",
+            f"Restart at {config.restart_at_s:g} s over {s['transport']}: every lander flew its "
+            f"guidance again {_fmt(s.get('up_to_guided_s_max'), '.2f')} s after the new service "
+            "process was up (the worst lander; control samples on hold or fallback from then: "
+            f"{_fmt(s.get('failsafe_samples_after_up_max'), 'd')}; from the first state it "
+            f"received: {_fmt(s.get('samples_to_guided_max'), 'd')}).",
         ]
     return "\n".join(lines) + "\n"
 

@@ -5,7 +5,7 @@ setpoint that answers k, apply it, step. Realtime: the sim clock is paced to the
 times ``speed``; each setpoint applies from the sub-step in which it arrives (zero-order hold).
 When setpoints go stale the failsafe holds the last one for ``hold_s``, then flies the onboard
 fallback law (ZEM/ZEV behind the glide-slope filter); both transitions are logged and sent as
-STATUSTEXT.
+STATUSTEXT, and so are frames its link refuses (rate-limited, with their count by reason).
 
 The runtime is event driven (``start``, ``on_message``, ``on_timer``, ``next_deadline``), so
 one thread can fly a whole fleet (:mod:`sim_vehicle.fleet`); ``run`` is the loop for one. A
@@ -30,7 +30,8 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from protocol.errors import TransportTimeout
-from protocol.link import MavlinkLink, Received
+from protocol.link import MavlinkLink, Received, Rejection
+from protocol.links import SERVICE_SYSTEM_ID
 from protocol.messages import (
     Command,
     CommandAck,
@@ -42,6 +43,7 @@ from protocol.messages import (
     StatusText,
     VehicleState,
 )
+from protocol.rate_limit import RateLimitedCounts
 from service.announcement import problem_of
 from service.guidance.problem import Observation
 from sim_vehicle.announcement import announcement_of
@@ -59,6 +61,8 @@ log = logging.getLogger(__name__)
 
 STOP_POLL_S = 0.1
 """The single-vehicle loop looks at its stop event at least this often [s]."""
+REJECTION_REPORT_S = 1.0
+"""At most one event per reason of refused frames in this time [s]."""
 
 MAV_SEVERITY_CRITICAL = 2
 MAV_SEVERITY_ERROR = 3
@@ -93,7 +97,9 @@ class VehicleConfig:
 class FlightError:
     """Why a flight ended without flying its descent to the end. ``reason`` is a stable label
     (``no_mission_start``, ``stopped_before_start``, or the exception's class name for a
-    failure inside the loop); ``message`` says what happened."""
+    failure inside the loop; ``key_mismatch`` when, with no MISSION_START, frames from the
+    service's system failed the signature check; ``refused`` when, with none, the service said
+    why in a STATUSTEXT, e.g. ``system_id_in_use``); ``message`` says what happened."""
 
     reason: str
     message: str
@@ -198,6 +204,12 @@ class VehicleRuntime:
             SetpointKind.ACCELERATION: (box / self._problem.dry_mass_kg).tolist(),
         }
         self._clock = clock
+        self._rejections: RateLimitedCounts[str] = RateLimitedCounts(REJECTION_REPORT_S, clock)
+        self._service_signature_failures = 0
+        self._service_said: str | None = None
+        """The last STATUSTEXT from the service's system: why it refused, when it did."""
+        """Frames from the service's system id that failed the signature check."""
+        link.on_reject = self._on_frame_rejected
         self.counters = Counters()
         self.guidance_peer: str | None = None
         self._guidance_system: int | None = None  # whose MISSION_START this vehicle accepted
@@ -222,13 +234,34 @@ class VehicleRuntime:
         """The force of the sample handed to the fleet's batch, until it is flown."""
 
     # -- messages --------------------------------------------------------------------------
-    def _event(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
+    def _event(
+        self, text: str, severity: int = MAV_SEVERITY_INFO, level: int = logging.INFO
+    ) -> None:
         t = self.lander.state.t_s
-        log.info("%s t=%.1f s: %s", self.config.name, t, text)
+        log.log(level, "%s t=%.1f s: %s", self.config.name, t, text)
         self.events.append({"t_s": t, "event": text})
         self.link.send(StatusText(severity, text), self.guidance_peer)
         if self._ground is not None:
             self._ground.status_text(severity, text)
+
+    def _on_frame_rejected(self, rejection: Rejection) -> None:
+        """A frame the link refused: reported as an event (rate-limited per reason), and, when
+        it claims the service's system and fails the signature check, counted for the
+        diagnosis of a missing MISSION_START."""
+        if rejection.reason == "bad_signature" and rejection.system_id == SERVICE_SYSTEM_ID:
+            self._service_signature_failures += 1
+        count = self._rejections.add(rejection.reason)
+        if count:
+            self._report_rejected(rejection.reason, count)
+
+    def _report_held_rejections(self) -> None:
+        for reason, count in self._rejections.due():
+            self._report_rejected(reason, count)
+
+    def _report_rejected(self, reason: str, count: int) -> None:
+        if self._phase is not Phase.DONE:
+            text = f"link rejected {count} frame(s): {reason}"
+            self._event(text, MAV_SEVERITY_WARNING, logging.WARNING)
 
     def _announce(self) -> None:
         self.link.send(Heartbeat(is_guidance=False, active=self._started), self.guidance_peer)
@@ -248,6 +281,11 @@ class VehicleRuntime:
             self._on_command(rx, msg)
         elif isinstance(msg, Heartbeat):
             pass
+        elif isinstance(msg, StatusText) and rx.system_id == SERVICE_SYSTEM_ID:
+            self.counters.events["status_from_service"] += 1
+            if msg.text != self._service_said:
+                log.warning("%s: the service says: %s", self.config.name, msg.text)
+            self._service_said = msg.text
         else:
             self.counters.events["ignored_" + type(msg).__name__] += 1
 
@@ -372,6 +410,7 @@ class VehicleRuntime:
     def on_message(self, rx: Received) -> None:
         if self._phase is Phase.DONE:
             return
+        self._report_held_rejections()
         before = self._latest
         self.handle_message(rx)
         if self._phase is Phase.WAITING and self._started:
@@ -387,12 +426,10 @@ class VehicleRuntime:
         now = self._clock()
         if self._phase is Phase.DONE or now < self._timer or self.pending_force is not None:
             return
+        self._report_held_rejections()
         if self._phase is Phase.WAITING:
             if now > self._start_deadline:
-                self.fail(
-                    "no_mission_start",
-                    f"no MISSION_START within {self.config.start_timeout_s} s: is the service up?",
-                )
+                self._fail_to_start()
                 return
             self._announce()
             self._timer = min(now + 1.0, self._start_deadline + 1e-6)
@@ -414,6 +451,26 @@ class VehicleRuntime:
             self._finish()
 
     # -- phases ----------------------------------------------------------------------------
+    def _fail_to_start(self) -> None:
+        """No MISSION_START in time: a key mismatch when the service's frames failed the
+        signature check, the service's own word when it refused this vehicle, else no service
+        heard."""
+        waited = f"no MISSION_START within {self.config.start_timeout_s} s"
+        failures = self._service_signature_failures
+        if failures:
+            self.fail(
+                "key_mismatch",
+                f"{waited}: {failures} frames from the service (system {SERVICE_SYSTEM_ID}) "
+                "failed the signature check: this vehicle's key differs from the one the "
+                "service holds for it",
+            )
+        elif self._service_said is not None:
+            self.fail("refused", f"{waited}: the service says: {self._service_said}")
+        else:
+            check = getattr(self.link.transport, "connection_problem", None)
+            problem = None if check is None else check()
+            self.fail("no_mission_start", f"{waited}: {problem or 'is the service up?'}")
+
     def fail(self, reason: str, message: str) -> None:
         """End the run with a :class:`FlightError` in its summary."""
         self.pending_force = None

@@ -6,6 +6,13 @@ what the dynamics and the laws derive from them (squares of thrust over mass, st
 announcement's float32 fields) stays finite and allocatable: |x| <= ``MAX_MAGNITUDE``, a
 quantity that must be positive is >= ``MIN_POSITIVE``, and the counts of samples, sub-steps and
 initial states are capped.
+
+The caps are resource limits, not tuning: a control sample is one round trip over the link
+(``MIN_DT_S``); a descent in flight holds about 1.1 KB per sample and ``pdg simulate`` keeps
+about 250 B per sample of every descent for its figures (``MAX_STEPS``,
+``MAX_SCENARIO_SAMPLES``); each initial state of ``pdg vehicle`` is a vehicle with its own link
+and files (``MAX_INITIAL_STATES``); and each integration sub-step costs tens of microseconds
+(``MAX_SUBSTEPS``, ``MAX_DESCENT_SUBSTEPS``).
 """
 
 from __future__ import annotations
@@ -29,12 +36,19 @@ MAX_MAGNITUDE = 1.0e9
 """Largest |value| of any scenario number, in its SI unit (the paper's largest is 2e6 N)."""
 MIN_POSITIVE = 1.0e-6
 """Smallest value of a quantity that must be positive (a mass, a thrust limit, a time step)."""
-MAX_STEPS = 1_000_000
+MIN_DT_S = 1.0e-3
+"""Shortest control sample [s], a kilohertz of round trips per vehicle; the paper's is 0.1 s."""
+MAX_STEPS = 100_000
 """Most control samples in a mission (tf_s / dt_s); the paper's has 500."""
 MAX_SUBSTEPS = 1_000
 """Most integration sub-steps per control sample; the paper's has 10."""
-MAX_INITIAL_STATES = 100_000
-"""Most initial states in one case; the paper's have 20."""
+MAX_DESCENT_SUBSTEPS = 1_000_000
+"""Most integration sub-steps in one descent (tf_s / dt_s x substeps); the paper's has 5000."""
+MAX_INITIAL_STATES = 10_000
+"""Most initial states in a scenario, all its cases together; the paper's has 60."""
+MAX_SCENARIO_SAMPLES = 2_000_000
+"""Most control samples over all of a scenario's descents (initial states x tf_s / dt_s); the
+paper's has 30,000."""
 
 
 @dataclass(frozen=True)
@@ -174,6 +188,10 @@ def _validate(vehicle: Vehicle, mission: Mission, disturbance: Disturbance) -> N
         raise ConfigError("vehicle.propellant_kg", "must be less than vehicle.wet_mass_kg")
     for name in ("tf_s", "dt_s", "gravity_m_s2"):
         _positive(f"mission.{name}", getattr(mission, name))
+    if mission.dt_s < MIN_DT_S:
+        raise ConfigError(
+            "mission.dt_s", f"must be >= {MIN_DT_S:g} s (one sample per ms), got {mission.dt_s!r}"
+        )
     if mission.zf_m < 0:
         raise ConfigError("mission.zf_m", f"must be >= 0, got {mission.zf_m!r}")
     if not 0 < mission.glide_slope_deg < 90:
@@ -187,6 +205,12 @@ def _validate(vehicle: Vehicle, mission: Mission, disturbance: Disturbance) -> N
     if mission.steps > MAX_STEPS:
         raise ConfigError(
             "mission.dt_s", f"tf_s / dt_s is {mission.steps} control samples; at most {MAX_STEPS}"
+        )
+    if mission.steps * mission.substeps > MAX_DESCENT_SUBSTEPS:
+        raise ConfigError(
+            "mission.substeps",
+            f"tf_s / dt_s x substeps is {mission.steps * mission.substeps} integration sub-steps "
+            f"per descent; at most {MAX_DESCENT_SUBSTEPS}",
         )
     if disturbance.sigma_m_s2 < 0:
         raise ConfigError("disturbance.sigma_m_s2", "must be >= 0")
@@ -230,7 +254,18 @@ def _axis_values(spec: Any, path: str) -> list[float]:
 _STATE_KEYS = ("rx_m", "rz_m", "vx_m_s", "vz_m_s")
 
 
-def _initial_states(table: Mapping[str, Any], path: str) -> tuple[InitialState, ...]:
+def _check_state_count(field: str, n: int, before: int) -> None:
+    """At most ``MAX_INITIAL_STATES`` in a scenario: ``n`` here, ``before`` in earlier cases."""
+    if before + n > MAX_INITIAL_STATES:
+        earlier = f" after {before} in earlier cases" if before else ""
+        raise ConfigError(
+            field, f"has {n} initial states{earlier}; at most {MAX_INITIAL_STATES} in a scenario"
+        )
+
+
+def _initial_states(table: Mapping[str, Any], path: str, before: int) -> tuple[InitialState, ...]:
+    """The case's initial states, checked before they are built against the scenario's cap,
+    ``before`` of it taken by earlier cases."""
     states: list[InitialState] = []
     if "grid" in table:
         grid = table["grid"]
@@ -243,19 +278,14 @@ def _initial_states(table: Mapping[str, Any], path: str) -> tuple[InitialState, 
         if missing:
             raise ConfigError(f"{path}.grid.{missing[0]}", "missing grid axis")
         axes = [_axis_values(grid[k], f"{path}.grid.{k}") for k in _STATE_KEYS]
-        n = math.prod(len(axis) for axis in axes)
-        if n > MAX_INITIAL_STATES:
-            raise ConfigError(
-                f"{path}.grid", f"has {n} initial states; at most {MAX_INITIAL_STATES}"
-            )
+        _check_state_count(f"{path}.grid", math.prod(len(axis) for axis in axes), before)
         states += [InitialState(*combo) for combo in itertools.product(*axes)]
     rows = table.get("initial_states", [])
     if not isinstance(rows, list):
         raise ConfigError(f"{path}.initial_states", "must be an array of tables")
+    _check_state_count(path, len(states) + len(rows), before)
     for i, row in enumerate(rows):
         states.append(_build(InitialState, row, f"{path}.initial_states[{i}]"))
-    if len(states) > MAX_INITIAL_STATES:
-        raise ConfigError(path, f"has {len(states)} initial states; at most {MAX_INITIAL_STATES}")
     if not states:
         raise ConfigError(path, "needs a grid or a list of initial_states")
     return tuple(states)
@@ -279,7 +309,7 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
         raw_cases = data["cases"]
         if not isinstance(raw_cases, list) or not raw_cases:
             raise ConfigError("cases", "must be a non-empty array of tables [[cases]]")
-        cases = []
+        cases, states = [], 0
         for i, raw in enumerate(raw_cases):
             path = f"cases[{i}]"
             if not isinstance(raw, Mapping):
@@ -293,7 +323,15 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
             name = raw.get("name", f"case {case_id}")
             if not isinstance(name, str):
                 raise ConfigError(f"{path}.name", "must be a string")
-            cases.append(Case(case_id, name, _initial_states(raw, path)))
+            cases.append(Case(case_id, name, _initial_states(raw, path, states)))
+            states += len(cases[-1].initial_states)
+        samples = states * mission.steps
+        if samples > MAX_SCENARIO_SAMPLES:
+            raise ConfigError(
+                "cases",
+                f"initial states x tf_s / dt_s is {samples} control samples; "
+                f"at most {MAX_SCENARIO_SAMPLES} in a scenario",
+            )
         ids = [c.id for c in cases]
         if len(set(ids)) != len(ids):
             raise ConfigError("cases", f"case ids must be unique, got {ids}")

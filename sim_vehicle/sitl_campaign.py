@@ -7,7 +7,9 @@ draws in waves: each wave is up to ``wave`` SITL vehicles (:class:`sim_vehicle.r
 VehicleRuntime`, lockstep) sharing one zenoh session and one thread
 (:func:`sim_vehicle.fleet.fly_fleet`), each with its draw's dispersed vehicle and disturbance,
 initial state and noise stream (``flight_rng(seed, i)``), as MAVLink system ``1 + its slot in
-the wave``, named ``campaign-s<seed>-d<draw>``. The service guides every vehicle of the run.
+the wave``, named ``campaign-s<seed>-d<draw>``. The service guides every vehicle of the run;
+a wave starts once the service has let the last wave's system ids go (its
+``SYSTEM_ID_LEASE_S``), so that no vehicle is refused an id another has just held.
 
 What each side sees is what the in-process loop sees (:mod:`sim_vehicle.telemetry`: states
 stamped in whole milliseconds with float32 values, float32 commands; the announcement in
@@ -33,6 +35,7 @@ from protocol.link import MavlinkLink
 from protocol.links import LinkOptions, vehicle_codec, vehicle_transport
 from protocol.zenoh_transport import ZenohFleetInbox, open_session
 from service.launcher import ServiceProcess, free_port
+from service.server import SYSTEM_ID_LEASE_S
 from sim_vehicle.dispersion import Draw, flight_rng
 from sim_vehicle.fleet import fly_fleet
 from sim_vehicle.outcome import Outcome
@@ -44,6 +47,8 @@ LOCKSTEP_TIMEOUT_S = 30.0
 START_TIMEOUT_S = 60.0
 """How long a vehicle announces itself before it gives up on MISSION_START."""
 SERVICE_START_TIMEOUT_S = 60.0
+LEASE_MARGIN_S = 0.2
+"""Waited beyond the service's system-id lease before a wave reuses the last wave's ids [s]."""
 FLIGHT_FIELDS = tuple(Outcome.__dataclass_fields__)
 """The outcome fields a SITL flight and an in-process flight must agree on."""
 
@@ -144,6 +149,8 @@ class SitlCampaign:
             session = open_session(options.zenoh("vehicle"))
             with contextlib.closing(session):
                 for k in range(0, len(draws), self.wave):
+                    if k:  # the last wave's system ids, given up by the service after a lease
+                        time.sleep(SYSTEM_ID_LEASE_S + LEASE_MARGIN_S)
                     flown = self._fly_wave(
                         draws[k : k + self.wave], options, session, work_dir, ended
                     )

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 from collections.abc import Mapping
+from typing import Any
 
 
 def pdg(
@@ -41,7 +42,7 @@ def pdg_in_group(*args: str, timeout: float) -> subprocess.CompletedProcess[str]
     return subprocess.CompletedProcess(process.args, process.returncode, out, err)
 
 
-def stop_group(process: subprocess.Popen[str]) -> None:
+def stop_group(process: subprocess.Popen[Any]) -> None:
     """End a process started with ``start_new_session=True``, and its group: SIGTERM, then
     SIGKILL after 10 s."""
     if process.poll() is None:

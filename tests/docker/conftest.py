@@ -1,5 +1,6 @@
-"""Shared helpers for the deployed-topology tests: the compose file, read without PyYAML, and
-loopback copies of the zenoh JSON5 configurations in docker/zenoh/."""
+"""Shared helpers for the deployed-topology tests: the compose file, read without PyYAML, and a
+loopback deployment: a credentials folder from ``pdg credentials``, its router configuration
+and the client configurations of docker/zenoh/, all on a loopback port."""
 
 from __future__ import annotations
 
@@ -11,51 +12,78 @@ from pathlib import Path
 
 import pytest
 
+from protocol.credentials import ZenohLogin, load_vehicle_credentials
+from tests.pdg_command import pdg
+
 ROOT = Path(__file__).resolve().parents[2]
 DOCKER = ROOT / "docker"
 COMPOSE_FILE = DOCKER / "compose.yaml"
 ZENOH_DIR = DOCKER / "zenoh"
 SERVICES = ("router", "guidance", "vehicles")
+CREDENTIALS_SOURCE = "./credentials/"
+"""Where compose.yaml takes the output of ``pdg credentials`` from (relative to docker/)."""
+FLEET_CASE = "2"
+"""The case whose vehicles compose flies and ``pdg credentials --case`` names."""
 
 # What the container-side configurations name, and what the loopback copies name instead.
-ROUTER_LISTEN = "tcp/0.0.0.0:7447"
 ROUTER_CONNECT = "tcp/router:7447"
 USERS_FILE = "/etc/zenoh/users.txt"
 
-_SERVICE = re.compile(r"^  ([A-Za-z0-9_.-]+):\s*$")
+_TOP_LEVEL_KEY = re.compile(r"^  ([A-Za-z0-9_.-]+):\s*$")
 _COMMAND = re.compile(r"^    command:\s*(\[.*\])\s*$")
-_VOLUMES = re.compile(r"^    volumes:\s*$")
-_ITEM = re.compile(r"^      - (\S+)\s*$")
+_LIST = re.compile(r"^    (volumes|secrets):\s*$")
+_ITEM = re.compile(r"^      - (.+?)\s*$")
+_SECRET_FILE = re.compile(r"^    file:\s*(\S+)\s*$")
 
 
 @dataclass(frozen=True)
 class ComposeService:
     command: tuple[str, ...]
     volumes: tuple[str, ...]  # short syntax, "source:target[:mode]"
+    secrets: tuple[tuple[str, str], ...]  # (container path, the secret's file)
 
     def mounts(self) -> dict[str, str]:
         """Container path -> source (a path relative to docker/, or a named volume)."""
         pairs = (v.split(":") for v in self.volumes)
-        return {parts[1]: parts[0] for parts in pairs}
+        return {parts[1]: parts[0] for parts in pairs} | dict(self.secrets)
+
+
+def compose_secrets(text: str) -> dict[str, str]:
+    """Each top-level secret's ``file``, in compose.yaml's layout (also docker-compose's)."""
+    secrets: dict[str, str] = {}
+    in_secrets, name = False, None
+    for line in text.splitlines():
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        if not line.startswith(" "):
+            in_secrets, name = line.rstrip() == "secrets:", None
+        elif in_secrets and (match := _TOP_LEVEL_KEY.match(line)):
+            name = match.group(1)
+        elif in_secrets and name is not None and (match := _SECRET_FILE.match(line)):
+            secrets[name] = match.group(1)
+    return secrets
 
 
 def compose_services(text: str) -> dict[str, ComposeService]:
-    """Each service's ``command`` and ``volumes`` from docker/compose.yaml.
+    """Each service's ``command``, ``volumes`` and ``secrets`` from docker/compose.yaml.
 
     Not a YAML parser: it reads the layout compose.yaml keeps (two-space indents, each
-    ``command`` a one-line flow list, which is JSON). test_compose.py checks that it agrees with
-    docker-compose's own reading of the file.
+    ``command`` a one-line flow list and each service's secret a one-line object, both JSON).
+    test_compose.py checks that it agrees with docker-compose's own reading of the file.
     """
+    secret_files = compose_secrets(text)
     services: dict[str, ComposeService] = {}
     in_services = False
     name: str | None = None
     command: tuple[str, ...] = ()
-    volumes: list[str] = []
-    in_volumes = False
+    items: dict[str, list[str]] = {"volumes": [], "secrets": []}
+    in_list: str | None = None
 
     def finish() -> None:
         if name is not None:
-            services[name] = ComposeService(command, tuple(volumes))
+            used = (json.loads(item) for item in items["secrets"])
+            secrets = tuple((s["target"], secret_files[s["source"]]) for s in used)
+            services[name] = ComposeService(command, tuple(items["volumes"]), secrets)
 
     for line in text.splitlines():
         if not line.strip() or line.lstrip().startswith("#"):
@@ -66,14 +94,15 @@ def compose_services(text: str) -> dict[str, ComposeService]:
             continue
         if not in_services:
             continue
-        if match := _SERVICE.match(line):
+        if match := _TOP_LEVEL_KEY.match(line):
             finish()
-            name, command, volumes, in_volumes = match.group(1), (), [], False
+            name, command, in_list = match.group(1), (), None
+            items = {"volumes": [], "secrets": []}
             continue
-        if in_volumes and (item := _ITEM.match(line)):
-            volumes.append(item.group(1))
+        if in_list is not None and (item := _ITEM.match(line)):
+            items[in_list].append(item.group(1))
             continue
-        in_volumes = bool(_VOLUMES.match(line))
+        in_list = match.group(1) if (match := _LIST.match(line)) else None
         if match := _COMMAND.match(line):
             command = tuple(json.loads(match.group(1)))
     finish()
@@ -99,10 +128,14 @@ def rewrite(source: Path, target: Path, replacements: dict[str, str]) -> Path:
 
 
 @dataclass(frozen=True)
-class LoopbackConfigs:
-    """docker/zenoh/*.json5 with the router on ``127.0.0.1:port`` instead of ``router:7447``."""
+class LoopbackDeployment:
+    """docker/ on this machine: a credentials folder made as docker/README.md says (``pdg
+    credentials --case 2``) but with its router on ``127.0.0.1:port``; a copy of its router
+    configuration naming its ``users.txt`` here instead of ``/etc/zenoh/users.txt``; and copies
+    of docker/zenoh/*.json5 that connect to ``127.0.0.1:port`` instead of ``router:7447``."""
 
     port: int
+    credentials: Path
     router: Path
     guidance: Path
     vehicle: Path
@@ -112,33 +145,57 @@ class LoopbackConfigs:
         return f"tcp/127.0.0.1:{self.port}"
 
     def by_source(self) -> dict[str, Path]:
-        """Source file as compose names it (relative to docker/) -> its loopback copy."""
+        """Source as compose names it (relative to docker/) -> what stands for it here."""
+        credentials = self.credentials
         return {
-            "./zenoh/router.json5": self.router,
+            CREDENTIALS_SOURCE + "router/router.json5": self.router,
+            CREDENTIALS_SOURCE + "router/users.txt": credentials / "router" / "users.txt",
+            CREDENTIALS_SOURCE + "guidance": credentials / "guidance",
+            CREDENTIALS_SOURCE + "vehicles": credentials / "vehicles",
             "./zenoh/guidance.json5": self.guidance,
             "./zenoh/vehicle.json5": self.vehicle,
         }
 
+    def vehicle_login(self, name: str) -> ZenohLogin:
+        return load_vehicle_credentials(self.credentials / "vehicles", name).login
 
-@pytest.fixture
-def loopback_configs(tmp_path: Path) -> LoopbackConfigs:
+
+def loopback_deployment(folder: Path) -> LoopbackDeployment:
+    """Run ``pdg credentials`` into ``folder`` and make the loopback copies beside it."""
     port = free_tcp_port()
-    folder = tmp_path / "zenoh"
-    folder.mkdir()
-    users = folder / "users.txt"
-    users.write_text((ZENOH_DIR / "users.txt").read_text())
     endpoint = f"tcp/127.0.0.1:{port}"
-    return LoopbackConfigs(
+    credentials = folder / "credentials"
+    made = pdg(
+        "credentials",
+        "--out",
+        str(credentials),
+        "--case",
+        FLEET_CASE,
+        "--router-listen",
+        endpoint,
+    )
+    assert made.returncode == 0, made.stderr
+    copies = folder / "loopback"
+    copies.mkdir()
+    users = credentials / "router" / "users.txt"
+    return LoopbackDeployment(
         port=port,
+        credentials=credentials,
         router=rewrite(
-            ZENOH_DIR / "router.json5",
-            folder / "router.json5",
-            {ROUTER_LISTEN: endpoint, USERS_FILE: str(users)},
+            credentials / "router" / "router.json5",
+            copies / "router.json5",
+            {USERS_FILE: str(users)},
         ),
         guidance=rewrite(
-            ZENOH_DIR / "guidance.json5", folder / "guidance.json5", {ROUTER_CONNECT: endpoint}
+            ZENOH_DIR / "guidance.json5", copies / "guidance.json5", {ROUTER_CONNECT: endpoint}
         ),
         vehicle=rewrite(
-            ZENOH_DIR / "vehicle.json5", folder / "vehicle.json5", {ROUTER_CONNECT: endpoint}
+            ZENOH_DIR / "vehicle.json5", copies / "vehicle.json5", {ROUTER_CONNECT: endpoint}
         ),
     )
+
+
+@pytest.fixture(scope="module")
+def deployment(tmp_path_factory: pytest.TempPathFactory) -> LoopbackDeployment:
+    """One loopback deployment per test module (``pdg credentials`` takes seconds here)."""
+    return loopback_deployment(tmp_path_factory.mktemp("deployment"))

@@ -1,9 +1,12 @@
-"""zenoh access control of the deployed topology: the router of docker/zenoh/router.json5 lets
-only the guidance identity publish setpoints on ``pdg/*/mavlink/in``.
+"""zenoh access control of the deployed topology: the router configuration that ``pdg
+credentials`` writes lets each vehicle identity put only on its own ``pdg/<name>/mavlink/out``
+and hear only its own ``pdg/<name>/mavlink/in``, lets the guidance identity hear every ``out``
+and put on every ``in``, and admits no client without valid credentials.
 
-The router and every client session here use the deployed JSON5 files (loopback copies), so
-these tests check the credentials and rules that compose ships. Each party is its own session:
-a publisher's own session would deliver to its own subscribers without asking the router.
+The router is that generated file (a loopback copy); every client is a docker/zenoh/*.json5
+file (a loopback copy) with the login the service and the vehicles insert from their
+credentials, through the same ``LinkOptions.zenoh``. Each party is its own session: a
+publisher's own session would deliver to its own subscribers without asking the router.
 """
 
 from __future__ import annotations
@@ -20,7 +23,11 @@ import pytest
 import zenoh
 
 from protocol import keys
-from tests.docker.conftest import LoopbackConfigs
+from protocol.links import LinkOptions, vehicle_identity
+from tests.docker.conftest import LoopbackDeployment
+
+A, B = "lander-c2-00", "lander-c2-01"
+"""Two vehicles of the fleet that compose flies."""
 
 NEGATIVE_WAIT_S = 0.5
 """How long a frame that the router must drop is given to show up anyway."""
@@ -69,95 +76,146 @@ class Party:
         return frames
 
 
-@pytest.fixture
-def router(loopback_configs: LoopbackConfigs) -> Iterator[zenoh.Session]:
-    """The deployed router configuration, as a router-mode session of this process."""
-    session = zenoh.open(zenoh.Config.from_file(str(loopback_configs.router)))
+@pytest.fixture(scope="module")
+def router(deployment: LoopbackDeployment) -> Iterator[zenoh.Session]:
+    """The generated router configuration, as a router-mode session of this process."""
+    session = zenoh.open(zenoh.Config.from_file(str(deployment.router)))
     try:
         yield session
     finally:
         session.close()
 
 
-def client(config: LoopbackConfigs, role: str) -> zenoh.Config:
-    path = {"guidance": config.guidance, "vehicle": config.vehicle}[role]
-    return zenoh.Config.from_file(str(path))
+def vehicle(deployment: LoopbackDeployment, name: str) -> zenoh.Config:
+    """What ``pdg vehicle --credentials`` opens for vehicle ``name``."""
+    options = LinkOptions(
+        zenoh_config=deployment.vehicle, credentials=deployment.credentials / "vehicles"
+    )
+    identity = vehicle_identity(options, name)
+    assert identity is not None
+    return options.zenoh("vehicle", identity.login).to_zenoh()
 
 
-def anonymous(config: LoopbackConfigs) -> zenoh.Config:
+def guidance(deployment: LoopbackDeployment) -> zenoh.Config:
+    """What ``pdg service --keystore`` opens."""
+    options = LinkOptions(
+        zenoh_config=deployment.guidance, keystore=deployment.credentials / "guidance"
+    )
+    return options.zenoh("service").to_zenoh()
+
+
+def assert_only(party: Party, expected: list[bytes]) -> None:
+    """``party`` gets ``expected`` and, given time for anything else to arrive, nothing more."""
+    got = [frame for _ in expected if (frame := party.next(TIMEOUT_S)) is not None]
+    time.sleep(NEGATIVE_WAIT_S)  # a dropped frame can only be shown absent after a wait
+    assert sorted(got + party.drain()) == sorted(expected)
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.usefixtures("router")
+def test_a_vehicle_puts_state_only_on_its_own_key(deployment: LoopbackDeployment) -> None:
+    """The guidance hears every vehicle's state; a vehicle cannot put state under another's
+    name, by publisher or by session put or delete."""
+    with ExitStack() as stack:
+        a = Party(vehicle(deployment, A), stack)
+        b = Party(vehicle(deployment, B), stack)
+        ground = Party(guidance(deployment), stack)
+        ground.subscribe(keys.ALL_VEHICLES_OUT)
+        a_state, a_matched = a.publisher(keys.vehicle_out(A))
+        b_state, b_matched = b.publisher(keys.vehicle_out(B))
+        assert a_matched.wait(TIMEOUT_S), "vehicle A never saw the guidance subscribe"
+        assert b_matched.wait(TIMEOUT_S), "vehicle B never saw the guidance subscribe"
+
+        forged, _ = a.publisher(keys.vehicle_out(B))
+        forged.put(b"forged-b-state-publisher")
+        a.session.put(keys.vehicle_out(B), b"forged-b-state-put")
+        a.session.delete(keys.vehicle_out(B))
+        a_state.put(b"a-state")
+        b_state.put(b"b-state")
+        assert_only(ground, [b"a-state", b"b-state"])
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.usefixtures("router")
+def test_a_vehicle_hears_only_its_own_setpoints(deployment: LoopbackDeployment) -> None:
+    """The guidance puts on every vehicle's input; a vehicle hears its own and neither another
+    vehicle's input nor any vehicle's state."""
+    with ExitStack() as stack:
+        a = Party(vehicle(deployment, A), stack)
+        b = Party(vehicle(deployment, B), stack)
+        # B's identity in a session of its own (its own samples reach every matching subscriber
+        # of a session): it subscribes to A's setpoints, every setpoint and every state.
+        eavesdropper = Party(vehicle(deployment, B), stack)
+        ground = Party(guidance(deployment), stack)
+        a.subscribe(keys.vehicle_in(A))
+        b.subscribe(keys.vehicle_in(B))
+        for key in (keys.vehicle_in(A), keys.ALL_VEHICLES_IN, keys.ALL_VEHICLES_OUT):
+            eavesdropper.subscribe(key)
+        to_a, a_matched = ground.publisher(keys.vehicle_in(A))
+        to_b, b_matched = ground.publisher(keys.vehicle_in(B))
+        assert a_matched.wait(TIMEOUT_S), "guidance never saw vehicle A subscribe"
+        assert b_matched.wait(TIMEOUT_S), "guidance never saw vehicle B subscribe"
+
+        to_a.put(b"setpoint-a")
+        to_b.put(b"setpoint-b")
+        a.session.put(keys.vehicle_out(A), b"a-state")
+        assert_only(a, [b"setpoint-a"])
+        assert_only(b, [b"setpoint-b"])
+        assert eavesdropper.drain() == []
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.usefixtures("router")
+def test_no_vehicle_puts_setpoints(deployment: LoopbackDeployment) -> None:
+    """A vehicle identity can put on no ``in`` key: neither another vehicle's nor its own."""
+    with ExitStack() as stack:
+        attacker = Party(vehicle(deployment, A), stack)
+        a = Party(vehicle(deployment, A), stack)  # A itself, in a session of its own
+        b = Party(vehicle(deployment, B), stack)
+        ground = Party(guidance(deployment), stack)
+        a.subscribe(keys.vehicle_in(A))
+        b.subscribe(keys.vehicle_in(B))
+        to_a, a_matched = ground.publisher(keys.vehicle_in(A))
+        to_b, b_matched = ground.publisher(keys.vehicle_in(B))
+        assert a_matched.wait(TIMEOUT_S), "guidance never saw vehicle A subscribe"
+        assert b_matched.wait(TIMEOUT_S), "guidance never saw vehicle B subscribe"
+
+        for key in (keys.vehicle_in(A), keys.vehicle_in(B)):
+            forged, _ = attacker.publisher(key)
+            forged.put(b"forged-publisher")
+            attacker.session.put(key, b"forged-put")
+            attacker.session.delete(key)
+        to_a.put(b"setpoint-a")  # the path is up: the guidance's setpoints still arrive
+        to_b.put(b"setpoint-b")
+        assert_only(a, [b"setpoint-a"])
+        assert_only(b, [b"setpoint-b"])
+
+
+def _anonymous(deployment: LoopbackDeployment) -> zenoh.Config:
     native = zenoh.Config()
     native.insert_json5("mode", '"client"')
-    native.insert_json5("connect/endpoints", json.dumps([config.endpoint]))
+    native.insert_json5("connect/endpoints", json.dumps([deployment.endpoint]))
     native.insert_json5("scouting/multicast/enabled", "false")
     return native
 
 
 @pytest.mark.timeout(30)
 @pytest.mark.usefixtures("router")
-def test_only_guidance_publishes_setpoints(loopback_configs: LoopbackConfigs) -> None:
-    setpoints = keys.vehicle_in("x")
-    assert setpoints == "pdg/x/mavlink/in"
-    with ExitStack() as stack:
-        vehicle_x = Party(client(loopback_configs, "vehicle"), stack)
-        intruder = Party(client(loopback_configs, "vehicle"), stack)
-        guidance = Party(client(loopback_configs, "guidance"), stack)
-        vehicle_x.subscribe(setpoints)
-
-        # The guidance's setpoints reach vehicle x.
-        guidance_pub, guidance_matched = guidance.publisher(setpoints)
-        assert guidance_matched.wait(TIMEOUT_S), "guidance never saw vehicle x subscribe"
-        guidance_pub.put(b"setpoint-1")
-        assert vehicle_x.next(TIMEOUT_S) == b"setpoint-1"
-
-        # Another session with the vehicle identity cannot: publisher, session put and delete.
-        intruder_pub, _ = intruder.publisher(setpoints)
-        intruder_pub.put(b"forged-publisher")
-        intruder.session.put(setpoints, b"forged-put")
-        intruder.session.delete(setpoints)
-        time.sleep(NEGATIVE_WAIT_S)  # a dropped frame can only be shown absent after a wait
-        guidance_pub.put(b"setpoint-2")  # the path is still up: this one arrives
-        assert vehicle_x.next(TIMEOUT_S) == b"setpoint-2"
-        time.sleep(NEGATIVE_WAIT_S)
-        assert vehicle_x.drain() == []
-
-
-@pytest.mark.timeout(30)
-@pytest.mark.usefixtures("router")
-def test_vehicle_state_reaches_guidance_only(loopback_configs: LoopbackConfigs) -> None:
-    """The other direction works, and a vehicle identity cannot listen to other vehicles."""
-    with ExitStack() as stack:
-        vehicle_x = Party(client(loopback_configs, "vehicle"), stack)
-        eavesdropper = Party(client(loopback_configs, "vehicle"), stack)
-        guidance = Party(client(loopback_configs, "guidance"), stack)
-        guidance.subscribe(keys.ALL_VEHICLES_OUT)
-        eavesdropper.subscribe(keys.ALL_VEHICLES_OUT)
-
-        state_pub, matched = vehicle_x.publisher(keys.vehicle_out("x"))
-        assert matched.wait(TIMEOUT_S), "vehicle x never saw the guidance subscribe"
-        state_pub.put(b"state-1")
-        assert guidance.next(TIMEOUT_S) == b"state-1"
-        time.sleep(NEGATIVE_WAIT_S)
-        assert eavesdropper.drain() == []
-
-
-def _open_and_close(config: zenoh.Config) -> None:
-    zenoh.open(config).close()
-
-
-@pytest.mark.timeout(30)
-@pytest.mark.usefixtures("router")
-@pytest.mark.parametrize("who", ["anonymous", "wrong-password", "unknown-user"])
-def test_unauthenticated_clients_are_refused(loopback_configs: LoopbackConfigs, who: str) -> None:
+@pytest.mark.parametrize(
+    "who", ["anonymous", "another-vehicles-password", "unknown-user", "guidance-without-keystore"]
+)
+def test_unauthenticated_clients_are_refused(deployment: LoopbackDeployment, who: str) -> None:
     if who == "anonymous":
-        config = anonymous(loopback_configs)
+        config = _anonymous(deployment)
+    elif who == "guidance-without-keystore":
+        config = zenoh.Config.from_file(str(deployment.guidance))
     else:
-        config = client(loopback_configs, "vehicle")
-        if who == "wrong-password":
-            config.insert_json5("transport/auth/usrpwd/password", '"not-the-password"')
+        config = vehicle(deployment, A)
+        if who == "another-vehicles-password":
+            password = deployment.vehicle_login(B).password
+            config.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
         else:
             config.insert_json5("transport/auth/usrpwd/user", '"mallory"')
-        config.insert_json5("connect/timeout_ms", "0")  # the deployed 30 s retry: give up at once
-    start = time.monotonic()
+    config.insert_json5("connect/timeout_ms", "0")  # the deployed 30 s retry: give up at once
     with pytest.raises(zenoh.ZError):
-        _open_and_close(config)
-    assert time.monotonic() - start < 10
+        zenoh.open(config).close()

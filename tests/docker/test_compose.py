@@ -1,6 +1,7 @@
 """The deployed topology of docker/compose.yaml: the file validates with a real compose
-implementation, its zenoh configurations load, and its three services, run as plain processes
-with the commands compose gives them, land vehicles through a zenoh router."""
+implementation, it mounts what ``pdg credentials`` writes, its zenoh configurations load, and its
+three services, run as plain processes with the commands compose gives them and a credentials
+folder of their own, land vehicles through a zenoh router, each vehicle with its own key."""
 
 from __future__ import annotations
 
@@ -19,17 +20,21 @@ import pytest
 import zenoh
 
 from protocol.codec import CRC_LEN, HEADER_LEN, IFLAG_SIGNED
-from protocol.signing import SIGNATURE_BLOCK_LEN
+from protocol.keystore import load_vehicle_key
+from protocol.signing import DEFAULT_KEY_ENV, SIGNATURE_BLOCK_LEN, SIGNATURE_LEN, signature_of
 from tests.docker.conftest import (
     COMPOSE_FILE,
+    CREDENTIALS_SOURCE,
     DOCKER,
+    FLEET_CASE,
     ROOT,
     SERVICES,
+    USERS_FILE,
     ZENOH_DIR,
-    LoopbackConfigs,
+    LoopbackDeployment,
+    compose_secrets,
     compose_services,
 )
-from tests.pdg_command import pdg
 
 INSTALL_HINT = "apt-get install -y --no-install-recommends docker-compose"
 
@@ -98,38 +103,19 @@ def normalised_commands(config_output: str) -> dict[str, tuple[str, ...]]:
     return commands
 
 
+@pytest.mark.timeout(10)
 def test_normalised_commands_reads_both_compose_layouts() -> None:
     v1 = "services:\n  a:\n    command:\n    - run\n    - '2'\n    image: x\nversion: '3.9'\n"
     v2 = 'name: docker\nservices:\n  a:\n    command:\n      - run\n      - "2"\n    image: x\n'
     assert normalised_commands(v1) == normalised_commands(v2) == {"a": ("run", "2")}
 
 
-def generated_key(tmp_path: Path) -> str:
-    """A key made the way docker/compose.yaml says: ``pdg keygen FILE``, then its contents."""
-    key_file = tmp_path / "mavlink.key"
-    done = pdg("keygen", str(key_file))
-    assert done.returncode == 0, done.stderr
-    return key_file.read_text().strip()
-
-
 @pytest.mark.timeout(90)
-def test_compose_file_validates(tmp_path: Path) -> None:
+def test_compose_file_validates() -> None:
     exe = docker_compose()
-    # Signing is on: without a key in the environment compose refuses the file.
-    keyless = {k: v for k, v in os.environ.items() if k != "PDG_MAVLINK_KEY"}
-    refused = subprocess.run(
-        [exe, "-f", str(COMPOSE_FILE), "config"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=50,
-        env=keyless,
-    )
-    assert refused.returncode != 0
-    assert "set PDG_MAVLINK_KEY" in refused.stderr, refused.stderr
-    key = generated_key(tmp_path)
-    assert key not in COMPOSE_FILE.read_text()
-    env = {**keyless, "PDG_MAVLINK_KEY": key}
+    # No shared key any more: the file needs nothing from the environment.
+    env = {k: v for k, v in os.environ.items() if k != DEFAULT_KEY_ENV}
+    assert DEFAULT_KEY_ENV not in COMPOSE_FILE.read_text()
     done = subprocess.run(
         [exe, "-f", str(COMPOSE_FILE), "config"],
         cwd=ROOT,
@@ -150,21 +136,31 @@ def test_compose_file_validates(tmp_path: Path) -> None:
     assert listed.returncode == 0, listed.stdout + listed.stderr
     assert sorted(listed.stdout.split()) == sorted(SERVICES)
 
-    # The commands compose runs: docker-compose's reading agrees with the file's.
-    ours = compose_services(COMPOSE_FILE.read_text())
+    # The commands and secrets compose uses: docker-compose's reading agrees with the file's.
+    text = COMPOSE_FILE.read_text()
+    ours = compose_services(text)
     theirs = normalised_commands(done.stdout)
     assert set(theirs) == set(SERVICES), done.stdout
     for name in SERVICES:
         assert theirs[name] == ours[name].command, name
+    secret_files = {name: str((DOCKER / f).resolve()) for name, f in compose_secrets(text).items()}
+    assert compose_secrets(done.stdout) == secret_files, done.stdout
     assert theirs["router"] == ("-c", "/etc/zenoh/router.json5")
-    assert theirs["guidance"] == ("service", "--zenoh-config", "/etc/pdg/zenoh-guidance.json5")
+    assert theirs["guidance"] == (
+        "service",
+        "--zenoh-config",
+        "/etc/pdg/zenoh-guidance.json5",
+        "--keystore",
+        "/run/secrets/guidance",
+    )
     vehicles = theirs["vehicles"]
     assert vehicles[0] == "vehicle"
-    assert _option(vehicles, "--case") == "2"
+    assert _option(vehicles, "--case") == FLEET_CASE
     assert _option(vehicles, "--zenoh-config") == "/etc/pdg/zenoh-vehicle.json5"
+    assert _option(vehicles, "--credentials") == "/run/secrets/vehicles"
     assert _option(vehicles, "--out") == "/out"
     assert "image: eclipse/zenoh:" in done.stdout
-    assert done.stdout.count(f"PDG_MAVLINK_KEY: {key}") == 2  # guidance and vehicles
+    assert DEFAULT_KEY_ENV not in done.stdout
 
 
 def _option(command: tuple[str, ...], flag: str) -> str:
@@ -172,44 +168,81 @@ def _option(command: tuple[str, ...], flag: str) -> str:
     return command[command.index(flag) + 1]
 
 
-def test_compose_mounts_every_zenoh_config() -> None:
-    """Each config path a command names is mounted from docker/zenoh/, and that file exists."""
+PATH_FLAGS = ("-c", "--zenoh-config", "--keystore", "--credentials", "--out")
+
+
+@pytest.mark.timeout(60)
+def test_compose_mounts_what_pdg_credentials_writes(deployment: LoopbackDeployment) -> None:
+    """Each path a command names is mounted; the zenoh client files from docker/zenoh/, every
+    credential as a secret (docker creates a missing volume source, never a secret's) from a
+    file or folder that ``pdg credentials`` writes; each service gets only its own part."""
     services = compose_services(COMPOSE_FILE.read_text())
     assert set(services) == set(SERVICES)
+    local = deployment.by_source()
     for name, service in services.items():
         mounts = service.mounts()
-        config_paths = [a for a in service.command if a.endswith(".json5")]
-        assert config_paths, f"{name} names no zenoh config"
-        for path in config_paths:
+        named = [service.command[i + 1] for i, a in enumerate(service.command) if a in PATH_FLAGS]
+        assert named, f"{name} names no path"
+        for path in named:
             assert path in mounts, f"{name}: {path} is not mounted"
-            assert (DOCKER / mounts[path]).is_file(), mounts[path]
-    assert (DOCKER / services["router"].mounts()["/etc/zenoh/users.txt"]).is_file()
+        for volume in service.volumes:
+            assert not volume.startswith(CREDENTIALS_SOURCE), f"{name}: {volume} is no secret"
+        for target, source in service.secrets:
+            assert source.startswith(CREDENTIALS_SOURCE), (name, source)
+            assert local[source].exists(), (name, target, source)
+        for source in mounts.values():
+            if source.startswith("./zenoh/"):
+                assert (DOCKER / source).is_file(), source
+    secrets = {name: {s for _, s in service.secrets} for name, service in services.items()}
+    assert secrets == {
+        "router": {
+            CREDENTIALS_SOURCE + "router/router.json5",
+            CREDENTIALS_SOURCE + "router/users.txt",
+        },
+        "guidance": {CREDENTIALS_SOURCE + "guidance"},
+        "vehicles": {CREDENTIALS_SOURCE + "vehicles"},
+    }
+    # The generated router configuration reads its users where compose mounts them.
+    generated = zenoh.Config.from_file(str(deployment.credentials / "router" / "router.json5"))
+    users_file = json.loads(generated.get_json("transport/auth/usrpwd/dictionary_file"))
+    assert users_file == USERS_FILE
+    assert services["router"].mounts()[USERS_FILE] == CREDENTIALS_SOURCE + "router/users.txt"
 
 
-@pytest.mark.parametrize(
-    ("name", "mode"),
-    [("router.json5", "router"), ("guidance.json5", "client"), ("vehicle.json5", "client")],
-)
-def test_zenoh_config_loads(name: str, mode: str) -> None:
-    """zenoh rejects unknown keys, so loading checks every key against zenoh's own schema."""
+@pytest.mark.timeout(10)
+@pytest.mark.parametrize("name", ["guidance.json5", "vehicle.json5"])
+def test_client_config_loads_without_a_login(name: str) -> None:
+    """zenoh rejects unknown keys, so loading checks every key against zenoh's own schema; the
+    login comes from the credentials, never from these files."""
     config = zenoh.Config.from_file(str(ZENOH_DIR / name))
-    assert json.loads(config.get_json("mode")) == mode
+    assert json.loads(config.get_json("mode")) == "client"
     assert json.loads(config.get_json("scouting/multicast/enabled")) is False
-    if mode == "router":
-        assert json.loads(config.get_json("listen/endpoints")) == ["tcp/0.0.0.0:7447"]
-        assert json.loads(config.get_json("access_control/enabled")) is True
-    else:
-        assert json.loads(config.get_json("connect/endpoints")) == ["tcp/router:7447"]
+    assert json.loads(config.get_json("connect/endpoints")) == ["tcp/router:7447"]
+    assert json.loads(config.get_json("transport/auth/usrpwd/user")) is None
+    assert json.loads(config.get_json("transport/auth/usrpwd/password")) is None
 
 
-def test_loopback_copies_point_at_the_test_router(loopback_configs: LoopbackConfigs) -> None:
-    endpoint = [loopback_configs.endpoint]
-    router = zenoh.Config.from_file(str(loopback_configs.router))
-    assert json.loads(router.get_json("listen/endpoints")) == endpoint
-    for path in (loopback_configs.guidance, loopback_configs.vehicle):
-        assert json.loads(zenoh.Config.from_file(str(path)).get_json("connect/endpoints")) == (
-            endpoint
+@pytest.mark.timeout(60)
+def test_generated_router_config_loads(deployment: LoopbackDeployment) -> None:
+    config = zenoh.Config.from_file(str(deployment.router))
+    assert json.loads(config.get_json("mode")) == "router"
+    assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(config.get_json("listen/endpoints")) == [deployment.endpoint]
+    assert json.loads(config.get_json("access_control/enabled")) is True
+    assert json.loads(config.get_json("access_control/default_permission")) == "deny"
+
+
+@pytest.mark.timeout(60)
+def test_loopback_copies_point_at_the_test_router(deployment: LoopbackDeployment) -> None:
+    users = json.loads(
+        zenoh.Config.from_file(str(deployment.router)).get_json(
+            "transport/auth/usrpwd/dictionary_file"
         )
+    )
+    assert users == str(deployment.credentials / "router" / "users.txt")
+    for path in (deployment.guidance, deployment.vehicle):
+        endpoints = zenoh.Config.from_file(str(path)).get_json("connect/endpoints")
+        assert json.loads(endpoints) == [deployment.endpoint]
 
 
 class _Process:
@@ -283,6 +316,10 @@ def tlog_frames(data: bytes) -> list[bytes]:
     return frames
 
 
+def _signed_with(key: bytes, frame: bytes) -> bool:
+    return signature_of(key, frame[:-SIGNATURE_LEN]) == frame[-SIGNATURE_LEN:]
+
+
 def _local_argv(
     command: tuple[str, ...], mounts: dict[str, str], local: dict[str, Path]
 ) -> list[str]:
@@ -296,23 +333,26 @@ def _local_argv(
 
 
 @pytest.mark.timeout(90)
-def test_process_topology(tmp_path: Path, loopback_configs: LoopbackConfigs) -> None:
+def test_process_topology(tmp_path: Path, deployment: LoopbackDeployment) -> None:
     services = compose_services(COMPOSE_FILE.read_text())
     out = tmp_path / "out"
     out.mkdir()
-    local: dict[str, Path] = {**loopback_configs.by_source(), "vehicle-out": out}
+    local: dict[str, Path] = {**deployment.by_source(), "vehicle-out": out}
     guidance_argv = _local_argv(services["guidance"].command, services["guidance"].mounts(), local)
     vehicles_argv = _local_argv(services["vehicles"].command, services["vehicles"].mounts(), local)
-    assert str(loopback_configs.guidance) in guidance_argv
-    assert str(loopback_configs.vehicle) in vehicles_argv
+    assert str(deployment.guidance) in guidance_argv
+    assert str(deployment.credentials / "guidance") in guidance_argv
+    assert str(deployment.vehicle) in vehicles_argv
+    assert str(deployment.credentials / "vehicles") in vehicles_argv
     assert str(out) in vehicles_argv
     # Two landers of the case instead of all twenty keep this test short.
     vehicles_argv += ["--ics", "0,1", "--start-timeout", "20"]
     guidance_argv += ["--stats", str(tmp_path / "service.json")]
-    # compose hands both sides the same signing key in PDG_MAVLINK_KEY; so does this test.
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "PDG_MAVLINK_KEY": generated_key(tmp_path)}
+    # Like compose: no shared key anywhere, only the credentials.
+    env = {k: v for k, v in os.environ.items() if k != DEFAULT_KEY_ENV}
+    env["PYTHONUNBUFFERED"] = "1"
 
-    router = _start_router(loopback_configs.router, env)
+    router = _start_router(deployment.router, env)
     started: list[_Process] = []
     try:
         guidance = _Process("guidance", guidance_argv, tmp_path / "guidance.log", env)
@@ -335,10 +375,18 @@ def test_process_topology(tmp_path: Path, loopback_configs: LoopbackConfigs) -> 
             assert summary["precise"] is True, (name, summary)
             assert summary["miss_m"] < 1.0, (name, summary["miss_m"])
 
-        for tlog in sorted(out.glob("*.tlog")):  # both directions, every frame signed
-            flags = [frame[2] for frame in tlog_frames(tlog.read_bytes())]
-            assert flags, tlog
-            assert all(f & IFLAG_SIGNED for f in flags), tlog
+        # Both directions, every frame signed with that vehicle's own key and no other's.
+        keys = {
+            name: load_vehicle_key(deployment.credentials / "vehicles" / f"{name}.toml").key
+            for name in summaries
+        }
+        for name, key in keys.items():
+            frames = tlog_frames((out / f"{name}.tlog").read_bytes())
+            assert frames, name
+            assert all(frame[2] & IFLAG_SIGNED for frame in frames), name
+            assert all(_signed_with(key, frame) for frame in frames), name
+            others = [k for n, k in keys.items() if n != name]
+            assert not any(_signed_with(k, frame) for k in others for frame in frames), name
 
         assert guidance.popen.poll() is None, "the service exited early\n" + guidance.tail()
         assert guidance.terminate_within(5) == 0, guidance.tail()

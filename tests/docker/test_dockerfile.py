@@ -25,3 +25,11 @@ def test_the_image_copies_every_shipped_package() -> None:
     shipped = shipped_packages()
     assert {"pdg", "lab", "service", "sim_vehicle", "protocol", "pdg_errors"} <= shipped
     assert copied == shipped
+
+
+@pytest.mark.timeout(10)
+def test_credentials_stay_out_of_the_build_context() -> None:
+    """docker/credentials (``pdg credentials`` output, mounted by compose) never reaches a
+    build: BuildKit leaves out what docker/Dockerfile.dockerignore names."""
+    ignored = (ROOT / "docker/Dockerfile.dockerignore").read_text().splitlines()
+    assert "docker/credentials" in ignored

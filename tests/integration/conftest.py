@@ -33,6 +33,7 @@ def start_service(
     if signed:
         key_file = tmp_path / "service.key"
         key_file.write_text(os.environ[DEFAULT_KEY_ENV])
+        key_file.chmod(0o600)
     service = ServiceProcess(
         tmp_path,
         port,

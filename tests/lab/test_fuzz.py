@@ -26,7 +26,10 @@ def test_hostile_input_is_rejected_and_counted(target: object) -> None:
 def test_the_service_rejects_impostors_and_strangers_by_name() -> None:
     tally = fuzz_service(1000, np.random.default_rng(3))
     assert tally.rejections["wrong_system"] == tally.inputs["wrong_system"]
-    assert tally.rejections["no_announcement"] == tally.inputs["unknown_vehicle"]
+    # strangers all claim system 77: the first to claim it is asked to announce itself, the
+    # others are refused the id while it holds it
+    refused = tally.rejections["no_announcement"] + tally.rejections["system_id_in_use"]
+    assert refused == tally.inputs["unknown_vehicle"]
     assert tally.outputs_from_rejected == 0
 
 

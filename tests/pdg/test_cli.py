@@ -127,6 +127,7 @@ def test_links_refuse_to_start_without_a_signing_key(command: str, tmp_path: Pat
         assert hint in done.stderr
     bad = tmp_path / "bad.key"
     bad.write_text("not a key")
+    bad.chmod(0o600)
     done = pdg(command, "--key-file", str(bad), env=_environment_without_key())
     assert done.returncode == 2
     assert f"{bad}: signing_key: not hex" in done.stderr

@@ -131,6 +131,7 @@ def test_keys_come_from_a_file_or_the_environment(tmp_path: Path) -> None:
     assert generate_key() != text
     key_file = tmp_path / "mavlink.key"
     key_file.write_text(text + "\n")
+    key_file.chmod(0o600)
     assert load_key(key_file) == bytes.fromhex(text)
     assert load_key(None, environ={"PDG_MAVLINK_KEY": text}) == bytes.fromhex(text)
     assert load_key(None, "OTHER", environ={"OTHER": f"  {text} "}) == bytes.fromhex(text)

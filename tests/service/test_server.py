@@ -140,9 +140,9 @@ def test_state_before_announcement_asks_for_it() -> None:
     requests = [m for m in rig.inbox() if isinstance(m, CommandRequest)]
     assert [r.command for r in requests] == [Command.REQUEST_ANNOUNCEMENT]
     assert rig.rejections() == {"no_announcement": 1}
-    rig.send(ANNOUNCEMENT)
+    rig.send(ANNOUNCEMENT)  # the refused state is answered at once, then every next one
     rig.send(state(0.1))
-    assert [sp.time_s for sp in setpoints(rig.inbox())] == [0.1]  # guiding on the next sample
+    assert [sp.time_s for sp in setpoints(rig.inbox())] == [0.0, 0.1]
 
 
 @pytest.mark.timeout(30)
@@ -242,9 +242,39 @@ def test_one_tick_answers_a_fleet_with_one_step_per_law_each_as_if_alone() -> No
 
 
 def drain(link: MavlinkLink) -> list[object]:
-    out = []
+    out: list[object] = []
     while True:
         try:
             out.append(link.recv(0.0).message)
         except TransportTimeout:
             return out
+
+
+def test_a_second_vehicle_claiming_a_held_system_id_is_refused_until_the_first_goes_quiet() -> None:
+    now = [0.0]
+    bus = MemoryBus()
+    server = GuidanceServer(
+        ServiceConfig(default_law="zemzev"),
+        MavlinkLink(bus.endpoint(bus.SERVICE), Codec(250, 191)),
+        clock=lambda: now[0],
+    )
+    first, second = (MavlinkLink(bus.endpoint(n), Codec(7, 1)) for n in ("first", "second"))
+
+    def send(link: MavlinkLink, message: object) -> None:
+        link.send(message)  # type: ignore[arg-type]
+        while batch := server.link.recv_many(0.0):
+            server.tick(batch)
+
+    send(first, ANNOUNCEMENT)
+    send(second, ANNOUNCEMENT)
+    assert server.peers["first"].session is not None
+    assert server.peers["second"].session is None
+    assert server.peers["second"].rejections == Counter({"system_id_in_use": 1})
+    assert any(isinstance(m, StatusText) and "system_id_in_use" in m.text for m in drain(second))
+    now[0] += 2.0  # the first is still heard within the lease: still refused
+    send(first, Heartbeat(is_guidance=False, active=False))
+    send(second, ANNOUNCEMENT)
+    assert server.peers["second"].session is None
+    now[0] += 3.5  # the first silent for longer than the lease: the id passes on
+    send(second, ANNOUNCEMENT)
+    assert server.peers["second"].session is not None

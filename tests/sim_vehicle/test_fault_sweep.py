@@ -13,6 +13,7 @@ from sim_vehicle.fault_sweep import (
     FALLBACK_EVENT,
     HOLD_EVENT,
     RESTORED_EVENT,
+    Recovery,
     SweepConfig,
     cells,
     failsafe_response,
@@ -32,8 +33,8 @@ def test_the_default_sweep_covers_the_issue_grid_and_both_worst_moments() -> Non
     for d in (0.5, 1.0, 2.0, 5.0):
         assert ("early", (EARLY_OUTAGE_START_S, EARLY_OUTAGE_START_S + d)) in windows
         assert ("final", (50.0 - d, 50.0)) in windows
-    assert len(sweep["restart"]) == 1
-    assert sweep["restart"][0].link_faults() is None
+    assert [c.transport for c in sweep["restart"]] == ["zenoh", "udp"]
+    assert all(c.link_faults() is None for c in sweep["restart"])
     for section in sweep.values():
         for cell in section:
             check_vehicle_name(cell.label)  # raises on a name zenoh keys cannot carry
@@ -71,13 +72,23 @@ def test_failsafe_response_reads_the_first_transitions_after_the_outage_starts()
 
 
 @pytest.mark.timeout(10)
-def test_restart_record_counts_samples_from_the_new_service_hearing_the_vehicle() -> None:
+def test_restart_record_counts_samples_from_the_new_service_up_and_hearing_the_vehicle() -> None:
     summary = _events((25.0, HOLD_EVENT), (25.4, FALLBACK_EVENT), (28.4, RESTORED_EVENT))
     stats = {"first_state_s": {"v": 28.2}, "first_setpoint_s": {"v": 28.3}}
-    record = restart_record(summary, stats, 0.1)
+    # up (wall 100.0) while the vehicle flew its 27.9 s sample; guided again 0.25 s later
+    recovery = Recovery(up_s=100.0, descent_at_up_s={"v": 27.9}, guided_s={"v": 100.25})
+    record = restart_record(summary, stats, 0.1, recovery, speed=2.0)
     assert record["samples_to_guided"] == 2
+    assert record["failsafe_samples_after_up"] == 5
+    assert record["up_to_guided_s"] == pytest.approx(0.5)  # sim seconds at speed 2
     assert record["first_setpoint_s"] == 28.3
-    assert restart_record(summary, {}, 0.1)["samples_to_guided"] is None
+    unseen = restart_record(summary, {}, 0.1, Recovery(), speed=1.0)
+    assert unseen["samples_to_guided"] is None
+    assert unseen["up_to_guided_s"] is None
+    # a UDP lander: the service knows it by its source address
+    by_address = Recovery(service_peers={"v": "127.0.0.1:40000"})
+    udp_stats = {"first_state_s": {"127.0.0.1:40000": 28.2}}
+    assert restart_record(summary, udp_stats, 0.1, by_address, 1.0)["samples_to_guided"] == 2
 
 
 @pytest.mark.timeout(60)
@@ -128,18 +139,20 @@ def test_bench_flies_a_small_sweep_through_outages_and_a_service_restart(tmp_pat
     assert faults[0]["downlink"]["lost_outage"] > 0
     # the restarted service guides every lander again after hearing it, on the sim clock: 1-2
     # samples unloaded, 5 measured on a loaded machine; 20 (2 s of a 50 s descent) is the bound
-    (cell,) = restart
-    assert cell["crashed"] == 0
-    assert cell["errors"] == 0
-    restarted = [r["restart"] for r in report["records"] if "restart" in r]
-    assert len(restarted) == cell["n"] == 1
-    restart_at_s = report["config"]["restart_at_s"]
-    for r in restarted:
-        assert r["first_state_s"] is not None
-        assert r["guided_again_s"] is not None
-        assert restart_at_s <= r["first_state_s"] <= r["guided_again_s"]
-        assert 0 <= r["samples_to_guided"] <= 20
-    assert cell["samples_to_guided_max"] == max(r["samples_to_guided"] for r in restarted)
+    assert [c["transport"] for c in restart] == ["zenoh"]  # quick; both: test_recovery.py
+    for cell in restart:
+        assert cell["crashed"] == 0
+        assert cell["errors"] == 0
+        restarted = [r["restart"] for r in report["records"] if r["cell"] == cell["label"]]
+        assert len(restarted) == cell["n"] == 1
+        restart_at_s = report["config"]["restart_at_s"]
+        for r in restarted:
+            assert r["first_state_s"] is not None
+            assert r["guided_again_s"] is not None
+            assert restart_at_s <= r["first_state_s"] <= r["guided_again_s"]
+            assert 0 <= r["samples_to_guided"] <= 20
+        assert cell["samples_to_guided_max"] == max(r["samples_to_guided"] for r in restarted)
     summary = json.loads(json_path.read_text())["sections"]["faults"]["summary"]
-    assert summary["restart"]["samples_to_guided_max"] == cell["samples_to_guided_max"]
+    worst = max(c["samples_to_guided_max"] for c in restart)
+    assert summary["restart"]["samples_to_guided_max"] == worst
     assert summary["outages"]["landers"] == 2

@@ -172,6 +172,7 @@ def descent(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Descent]:
     key = generate_key()
     key_file = tmp / "service.key"
     key_file.write_text(key)
+    key_file.chmod(0o600)
     base = _free_udp_run(3)
     service_port = free_port(socket.SOCK_DGRAM)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}

@@ -10,9 +10,13 @@ import pytest
 
 from pdg_errors import ConfigError, PdgError
 from sim_vehicle.scenario import (
+    MAX_DESCENT_SUBSTEPS,
+    MAX_INITIAL_STATES,
     MAX_MAGNITUDE,
+    MAX_SCENARIO_SAMPLES,
     MAX_STEPS,
     MAX_SUBSTEPS,
+    MIN_DT_S,
     MIN_POSITIVE,
     load_scenario,
 )
@@ -220,6 +224,28 @@ BAD_FILES = {
         "mission.tf_s",
     ),
     "too-many-samples": (_edit(BASE, "dt_s = 0.1", "dt_s = 1e-5"), "mission.dt_s"),
+    "too-short-dt": (
+        _edit(_edit(BASE, "tf_s = 50.0", "tf_s = 0.5"), "dt_s = 0.1", "dt_s = 5e-4"),
+        "mission.dt_s",
+    ),
+    "too-many-descent-substeps": (
+        _edit(_edit(BASE, "dt_s = 0.1", "dt_s = 0.01"), "substeps = 10", "substeps = 1000"),
+        "mission.substeps",
+    ),
+    "too-many-states-over-cases": (  # 6000 + 6000 initial states
+        (BASE + "[[cases]]" + _edit(BASE.split("[[cases]]")[1], "id = 1", "id = 2")).replace(
+            "rz_m = 1500.0", "rz_m = { start = 1.0, stop = 1200.0, step = 1.0 }"
+        ),
+        "cases[1].grid",
+    ),
+    "too-many-scenario-samples": (
+        _edit(
+            _edit(_edit(BASE, "tf_s = 50.0", "tf_s = 100.0"), "dt_s = 0.1", "dt_s = 0.001"),
+            "step = 100.0 }",
+            "step = 10.0 }",
+        ),
+        "cases",
+    ),
     "too-many-substeps": (_edit(BASE, "substeps = 10", "substeps = 100000"), "mission.substeps"),
     "zero-substeps": (_edit(BASE, "substeps = 10", "substeps = 0"), "mission.substeps"),
     "too-long-range": (_edit(BASE, "step = 100.0 }", "step = 1e-6 }"), "cases[0].grid.rx_m"),
@@ -327,15 +353,30 @@ def test_the_bounds_themselves_are_accepted(tmp_path: Path) -> None:
     text = _edit(BASE, "fx_max_n = 2.0e6", f"fx_max_n = {MAX_MAGNITUDE!r}")
     text = _edit(text, "zf_m = 0.5\n", f"zf_m = 0.5\ntarget_x_m = {-MAX_MAGNITUDE!r}\n")
     text = _edit(text, "sigma_m_s2 = 0.1", f"sigma_m_s2 = {MIN_POSITIVE!r}")
-    text = _edit(text, "substeps = 10", f"substeps = {MAX_SUBSTEPS}")
-    text = _edit(text, "dt_s = 0.1", f"dt_s = {50.0 / MAX_STEPS!r}")
+    text = _edit(text, "substeps = 10", f"substeps = {MAX_DESCENT_SUBSTEPS // MAX_STEPS}")
+    text = _edit(text, "tf_s = 50.0", f"tf_s = {MIN_DT_S * MAX_STEPS!r}")
+    text = _edit(text, "dt_s = 0.1", f"dt_s = {MIN_DT_S!r}")
     text = _edit(text, "isp_s = 360.0", f"isp_s = {MIN_POSITIVE!r}")
     scenario = load_scenario(_write(tmp_path, text))
     assert scenario.vehicle.fx_max_n == MAX_MAGNITUDE
     assert scenario.mission.target_x_m == -MAX_MAGNITUDE
+    assert scenario.mission.dt_s == MIN_DT_S
     assert scenario.mission.steps == MAX_STEPS
-    assert scenario.mission.substeps == MAX_SUBSTEPS
+    assert scenario.mission.steps * scenario.mission.substeps == MAX_DESCENT_SUBSTEPS
     assert scenario.vehicle.isp_s == MIN_POSITIVE
+    per_sample = _edit(BASE, "substeps = 10", f"substeps = {MAX_SUBSTEPS}")
+    per_sample = _edit(
+        per_sample, "dt_s = 0.1", f"dt_s = {50.0 * MAX_SUBSTEPS / MAX_DESCENT_SUBSTEPS!r}"
+    )
+    assert load_scenario(_write(tmp_path, per_sample)).mission.substeps == MAX_SUBSTEPS
+    tf_s = MAX_SCENARIO_SAMPLES / MAX_INITIAL_STATES / 10  # dt_s = 0.1
+    rz = f"rz_m = {{ start = 1.0, stop = {MAX_INITIAL_STATES / 10}, step = 1.0 }}"
+    two_cases = BASE + "[[cases]]" + _edit(BASE.split("[[cases]]")[1], "id = 1", "id = 2")
+    two_cases = _edit(two_cases.replace("rz_m = 1500.0", rz), "tf_s = 50.0", f"tf_s = {tf_s!r}")
+    scenario = load_scenario(_write(tmp_path, two_cases))
+    states = sum(len(c.initial_states) for c in scenario.cases)
+    assert states == MAX_INITIAL_STATES
+    assert states * scenario.mission.steps == MAX_SCENARIO_SAMPLES
 
 
 # ---------------------------------------------------------------------------------------------
