@@ -12,10 +12,12 @@ setpoint was computed from, or applied for, anything but a legitimate message.
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import struct
 import sys
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -361,6 +363,25 @@ def fuzz_vehicle(count: int, rng: np.random.Generator) -> Tally:
     return tally
 
 
+@contextlib.contextmanager
+def _rejections_unlogged() -> Iterator[None]:
+    """The service's and the vehicle's rejection warnings held back while they are fuzzed in
+    this process (every input is hostile on purpose; the tallies count them), unless logging
+    is verbose (``pdg -v``)."""
+    loggers = [logging.getLogger(name) for name in ("service.server", "sim_vehicle.runtime")]
+    if logging.getLogger().isEnabledFor(logging.DEBUG):
+        yield
+        return
+    levels = [logger.level for logger in loggers]
+    for logger in loggers:
+        logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        for logger, level in zip(loggers, levels, strict=True):
+            logger.setLevel(level)
+
+
 def run(config: FuzzConfig) -> int:
     targets: dict[str, Callable[[int, np.random.Generator], Tally]] = {
         "service": fuzz_service,
@@ -368,7 +389,8 @@ def run(config: FuzzConfig) -> int:
     }
     report: dict[str, Any] = {"seed": config.seed, "count_per_decoder": config.count}
     for k, (name, target) in enumerate(targets.items()):
-        tally = target(config.count, np.random.default_rng([config.seed, k]))
+        with _rejections_unlogged():
+            tally = target(config.count, np.random.default_rng([config.seed, k]))
         report[name] = tally.as_dict()
         print(
             f"{name}: {sum(tally.inputs.values())} hostile inputs, {tally.legitimate} "

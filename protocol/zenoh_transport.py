@@ -44,7 +44,7 @@ import tempfile
 import threading
 import time
 import weakref
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -72,6 +72,10 @@ CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 100, "period_increase_fa
 period, up to 4 s, before a restarted service hears it: 1.9 s after a 1 s outage
 (``experiments/zenoh-reconnect``), four times the 0.5 s hold (docs/sitl.md, Fault sweep)."""
 _KEY_CACHE_MAX = 1 << 16
+PER_SOURCE = 8
+"""Samples taken from one vehicle in one pass of the service endpoint, at most: a vehicle has
+one state in flight (lockstep) or sends one per control sample, beside a heartbeat and its
+announcement, so only a flood ever meets it."""
 
 
 class _VehicleNames:
@@ -646,6 +650,8 @@ class ZenohServiceTransport(_ZenohEndpoint):
         self.key_expr = key_expr
         self.foreign_keys = 0
         self.dropped = 0
+        self.drops: Counter[str] = Counter()
+        """Samples dropped before decoding, by reason: ``source_limit`` (:data:`PER_SOURCE`)."""
         self._peers = _VehicleNames()
         self._in_keys: dict[str, str] = {}  # vehicle name -> its input key
         try:
@@ -673,14 +679,27 @@ class ZenohServiceTransport(_ZenohEndpoint):
         return self._datagrams(self._reader.take(timeout_s, max_n))
 
     def _datagrams(self, samples: list[zenoh.Sample]) -> list[Datagram]:
-        out = []
+        """The payloads of ``samples``, at most the newest :data:`PER_SOURCE` of each vehicle:
+        one that puts faster than that (a flood on its own key, which only its login may put
+        on) loses its excess here, before decoding, and the others' samples go on."""
+        heard: list[tuple[str, zenoh.Sample]] = []
         peer_of, put = self._peers.of, zenoh.SampleKind.PUT
+        counts: Counter[str] = Counter()
         for sample in samples:
             if sample.kind != put:
                 continue
             peer = peer_of(str(sample.key_expr))
             if peer is None:
                 self.foreign_keys += 1
+                continue
+            counts[peer] += 1
+            heard.append((peer, sample))
+        excess = {peer: n - PER_SOURCE for peer, n in counts.items() if n > PER_SOURCE}
+        out = []
+        for peer, sample in heard:
+            if excess and excess.get(peer, 0) > 0:
+                excess[peer] -= 1
+                self.drops["source_limit"] += 1
                 continue
             out.append(Datagram(peer, sample.payload.to_bytes()))
         return out

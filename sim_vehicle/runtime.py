@@ -234,11 +234,12 @@ class VehicleRuntime:
         """The force of the sample handed to the fleet's batch, until it is flown."""
 
     # -- messages --------------------------------------------------------------------------
-    def _event(
-        self, text: str, severity: int = MAV_SEVERITY_INFO, level: int = logging.INFO
-    ) -> None:
+    def _event(self, text: str, severity: int = MAV_SEVERITY_INFO) -> None:
+        """An event of this vehicle: a line of its log (INFO: per-vehicle lines go to the log
+        file, not the terminal), its summary's ``events``, and a STATUSTEXT of ``severity`` to
+        the service and the ground link."""
         t = self.lander.state.t_s
-        log.log(level, "%s t=%.1f s: %s", self.config.name, t, text)
+        log.info("%s t=%.1f s: %s", self.config.name, t, text)
         self.events.append({"t_s": t, "event": text})
         self.link.send(StatusText(severity, text), self.guidance_peer)
         if self._ground is not None:
@@ -261,7 +262,7 @@ class VehicleRuntime:
     def _report_rejected(self, reason: str, count: int) -> None:
         if self._phase is not Phase.DONE:
             text = f"link rejected {count} frame(s): {reason}"
-            self._event(text, MAV_SEVERITY_WARNING, logging.WARNING)
+            self._event(text, MAV_SEVERITY_WARNING)
 
     def _announce(self) -> None:
         self.link.send(Heartbeat(is_guidance=False, active=self._started), self.guidance_peer)

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
 import sys
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 
@@ -52,3 +54,22 @@ def stop_group(process: subprocess.Popen[Any]) -> None:
     except subprocess.TimeoutExpired:
         os.killpg(process.pid, signal.SIGKILL)
         process.wait(timeout=10)
+
+
+def start_logged(
+    argv: list[str], log: Path, stack: contextlib.ExitStack, env: Mapping[str, str] | None = None
+) -> subprocess.Popen[bytes]:
+    """``argv`` in its own process group, its output in ``log``; ``stack`` ends the group
+    (:func:`stop_group`) and closes the log. ``env`` replaces the environment (default:
+    inherited), unbuffered."""
+    out = log.open("w")
+    stack.callback(out.close)
+    process = subprocess.Popen(
+        argv,
+        stdout=out,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+        env={**(os.environ if env is None else env), "PYTHONUNBUFFERED": "1"},
+    )
+    stack.callback(stop_group, process)
+    return process

@@ -210,5 +210,6 @@ def test_the_floor_echo_answers_every_state_with_itself(transport: Transport) ->
     assert row["unanswered_fraction"] == 0.0
     assert row["generator_rejected"] == 0
     assert 0.0 < row["p50_ms"] <= row["p99_ms"]
-    assert row["echo_cpu"] > 0.0
+    # the bare UDP echo of 100 states can use less than one 10 ms clock tick in the window
+    assert 0.0 <= row["echo_cpu"] < 1.0
     assert row["generator_us_per_state"] > 0.0

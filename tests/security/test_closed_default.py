@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import sys
 import threading
 from collections.abc import Iterator
@@ -25,7 +24,7 @@ import zenoh
 
 from protocol.signing import DEFAULT_KEY_ENV
 from service.launcher import UP_LINE, free_port, wait_for_line
-from tests.pdg_command import pdg, stop_group
+from tests.pdg_command import pdg, start_logged
 
 
 class Rogue:
@@ -64,21 +63,11 @@ class Rogue:
         self.session.close()
 
 
-def _start(argv: list[str], log: Path, env: dict[str, str], stack: ExitStack) -> Any:
-    out = log.open("w")
-    stack.callback(out.close)
-    process = subprocess.Popen(
-        argv, stdout=out, stderr=subprocess.STDOUT, start_new_session=True, env=env
-    )
-    stack.callback(stop_group, process)
-    return process
-
-
 @pytest.fixture(params=["keystore", "shared-key"])
 def service(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[dict[str, Any]]:
     """``pdg service`` in the embedded peer default, up; how a vehicle process joins it."""
     port = free_port()
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    env = dict(os.environ)
     serve = [sys.executable, "-m", "pdg.cli", "service", "--port", str(port)]
     fly = ["--port", str(port)]
     if request.param == "keystore":
@@ -89,7 +78,7 @@ def service(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[dict[str
         serve += ["--keystore", str(creds / "guidance")]
         fly += ["--credentials", str(creds / "vehicles")]
     with ExitStack() as stack:
-        process = _start(serve, tmp_path / "service.log", env, stack)
+        process = start_logged(serve, tmp_path / "service.log", stack, env)
         wait_for_line(process, tmp_path / "service.log", UP_LINE, 30.0, "service")
         rogue_login = ("lander-c2-00", "a-guess") if request.param == "keystore" else None
         yield {"port": port, "env": env, "fly": fly, "tmp": tmp_path, "rogue_login": rogue_login}
@@ -107,7 +96,7 @@ def test_a_process_without_credentials_reads_nothing_and_attracts_no_one(
         with ExitStack() as stack:
             argv = [sys.executable, "-m", "pdg.cli", "vehicle", "--case", "2", "--ics", "0,1"]
             argv += [*service["fly"], "--out", str(tmp / "out"), "--start-timeout", "20"]
-            vehicles = _start(argv, tmp / "vehicles.log", service["env"], stack)
+            vehicles = start_logged(argv, tmp / "vehicles.log", stack, service["env"])
             rc = vehicles.wait(timeout=60)
     finally:
         rogue.close()

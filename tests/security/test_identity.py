@@ -38,7 +38,7 @@ from protocol.credentials import load_vehicle_credentials
 from protocol.messages import Setpoint, SetpointKind, VehicleState
 from protocol.signing import DEFAULT_KEY_ENV, Signing
 from service.launcher import UP_LINE, free_port, wait_for_line
-from tests.pdg_command import pdg, stop_group
+from tests.pdg_command import pdg, start_logged, stop_group
 
 ROUTER_SCRIPT = """
 import json, signal, sys, threading
@@ -57,18 +57,9 @@ FAR_FUTURE_S = 30.0
 
 
 def _start(argv: list[str], log: Path, stack: ExitStack) -> subprocess.Popen[bytes]:
-    out = log.open("w")
-    stack.callback(out.close)
-    env = {k: v for k, v in os.environ.items() if k != DEFAULT_KEY_ENV}  # no shared key at all
-    process = subprocess.Popen(
-        argv,
-        stdout=out,
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-        env={**env, "PYTHONUNBUFFERED": "1"},
-    )
-    stack.callback(stop_group, process)
-    return process
+    """``argv`` with no shared key in its environment at all."""
+    env = {k: v for k, v in os.environ.items() if k != DEFAULT_KEY_ENV}
+    return start_logged(argv, log, stack, env)
 
 
 class Attacker:

@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 from protocol.codec import Codec
-from protocol.errors import TransportTimeout
 from protocol.link import MavlinkLink
 from protocol.messages import Command, CommandRequest, Setpoint, VehicleState
 from protocol.transport import MemoryBus
@@ -24,21 +23,12 @@ from sim_vehicle.failsafe import FailsafeConfig
 from sim_vehicle.fault_sweep import RESTART_TRANSPORTS, RESTORED_EVENT
 from sim_vehicle.scenario import load_scenario
 from tests.pdg_command import pdg_in_group
+from tests.scenario_text import PAPER_VEHICLE_AND_MISSION
+from tests.service.test_server import drain
 
-SHORT_APPROACH = """\
-[vehicle]
-wet_mass_kg = 56000.0
-propellant_kg = 16000.0
-isp_s = 360.0
-fx_max_n = 2.0e6
-fz_max_n = 0.5e6
-
-[mission]
-tf_s = 6.0
-zf_m = 0.5
-glide_slope_deg = 60.0
-gravity_m_s2 = 3.7114
-
+SHORT_APPROACH = (
+    PAPER_VEHICLE_AND_MISSION.replace("tf_s = 50.0", "tf_s = 6.0")
+    + """
 [[cases]]
 id = 1
 name = "the last seconds of a descent"
@@ -47,6 +37,7 @@ initial_states = [
   { rx_m = -6.0, rz_m = 50.0, vx_m_s = 1.0, vz_m_s = -7.0 },
 ]
 """
+)
 """Two landers, each 6 s of realtime flight: short enough for a test, long enough that the
 restarted service (up about 2 s after the kill at 0.5 s here) still has seconds to guide."""
 RESTART_AT_S = 0.5
@@ -97,15 +88,6 @@ def test_every_lander_is_guided_again_soon_after_a_killed_service_is_back(
     assert "over zenoh: every lander flew its guidance again" in done.stderr + done.stdout
 
 
-def _drain(link: MavlinkLink) -> list[object]:
-    out: list[object] = []
-    while True:
-        try:
-            out.append(link.recv(0.0).message)
-        except TransportTimeout:
-            return out
-
-
 @pytest.mark.timeout(30)
 def test_a_restarted_service_answers_the_refused_state_once_the_vehicle_announces() -> None:
     scenario = load_scenario()
@@ -122,19 +104,19 @@ def test_a_restarted_service_answers_the_refused_state_once_the_vehicle_announce
     state = VehicleState(25.0, np.array([50.0, 400.0]), np.array([-5.0, -20.0]), 50e3, 10e3)
     lander.send(state)  # mid-descent, to a service that knows nothing of it
     pump()
-    requests = [m.command for m in _drain(lander) if isinstance(m, CommandRequest)]
+    requests = [m.command for m in drain(lander) if isinstance(m, CommandRequest)]
     assert requests == [Command.REQUEST_ANNOUNCEMENT]
     announcement = announcement_of(scenario.vehicle, scenario.mission)
     other.send(announcement)  # another vehicle's announcement answers nothing of lander-1's
     pump()
-    assert not [m for m in _drain(lander) if isinstance(m, Setpoint)]
+    assert not [m for m in drain(lander) if isinstance(m, Setpoint)]
     lander.send(announcement)
     pump()
-    answer = _drain(lander)
+    answer = drain(lander)
     commands = [m.command for m in answer if isinstance(m, CommandRequest)]
     assert commands == [Command.MISSION_START]
     assert [m.time_s for m in answer if isinstance(m, Setpoint)] == [25.0]  # in that sample
     lander.send(announcement)  # announced again: the refused state is not answered twice
     pump()
-    assert not [m for m in _drain(lander) if isinstance(m, Setpoint)]
+    assert not [m for m in drain(lander) if isinstance(m, Setpoint)]
     assert server.peers["lander-1"].rejections == {"no_announcement": 1}

@@ -13,7 +13,6 @@ the service stamped 30 s ahead, and frames from the service's system toward the 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import threading
@@ -31,7 +30,7 @@ from protocol.messages import Setpoint, SetpointKind, VehicleState
 from protocol.signing import SIGNING_EPOCH_UNIX_S, TIMESTAMP_UNITS_PER_S, Signing
 from protocol.zenoh_transport import ZenohConfig, open_session
 from service.launcher import UP_LINE, free_port, wait_for_line
-from tests.pdg_command import stop_group
+from tests.pdg_command import start_logged, stop_group
 
 VICTIM = "lander-c2-00"
 LAST_TIMESTAMP_S = SIGNING_EPOCH_UNIX_S + ((1 << 48) - 1) / TIMESTAMP_UNITS_PER_S
@@ -41,21 +40,13 @@ LAST_TIMESTAMP_S = SIGNING_EPOCH_UNIX_S + ((1 << 48) - 1) / TIMESTAMP_UNITS_PER_
 def test_forged_future_frames_lock_no_stream(tmp_path: Path, mavlink_key: str) -> None:
     key = bytes.fromhex(mavlink_key)
     port = free_port()
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     ahead = Codec(1, 1, Signing(key, 1, clock=lambda: time.time() + 30.0))  # the lander's stream
     last = Signing(key, 0, clock=lambda: LAST_TIMESTAMP_S)  # a codec each: all stamped 2^48-1
     stop, sent = threading.Event(), [0]
     with ExitStack() as stack:
-        logs = {n: (tmp_path / f"{n}.log").open("w") for n in ("service", "vehicle")}
-        for f in logs.values():
-            stack.callback(f.close)
 
         def start(argv: list[str], name: str) -> subprocess.Popen[bytes]:
-            process = subprocess.Popen(
-                argv, stdout=logs[name], stderr=subprocess.STDOUT, env=env, start_new_session=True
-            )
-            stack.callback(stop_group, process)
-            return process
+            return start_logged(argv, tmp_path / f"{name}.log", stack)
 
         endpoint = f"tcp/127.0.0.1:{port}"
         router = open_session(ZenohConfig(mode="router", listen=(endpoint,)))

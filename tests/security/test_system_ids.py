@@ -9,7 +9,6 @@ that number their vehicles alike (the same IC, so the same system id 1, under tw
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time
@@ -20,7 +19,7 @@ import pytest
 
 from protocol.credentials import load_guidance_credentials
 from service.launcher import UP_LINE, free_port, wait_for_line
-from tests.pdg_command import pdg, stop_group
+from tests.pdg_command import pdg, start_logged
 
 
 def _vehicle(name: str, port: int, out: Path, *extra: str) -> list[str]:
@@ -35,18 +34,10 @@ def test_a_second_vehicle_with_a_taken_system_id_is_refused_and_told_why(
     tmp_path: Path,
 ) -> None:
     port = free_port()
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     with ExitStack() as stack:
-        logs = {n: (tmp_path / f"{n}.log").open("w") for n in ("service", "first", "second")}
-        for f in logs.values():
-            stack.callback(f.close)
 
         def start(argv: list[str], name: str) -> subprocess.Popen[bytes]:
-            process = subprocess.Popen(
-                argv, stdout=logs[name], stderr=subprocess.STDOUT, env=env, start_new_session=True
-            )
-            stack.callback(stop_group, process)
-            return process
+            return start_logged(argv, tmp_path / f"{name}.log", stack)
 
         service = start(
             [sys.executable, "-m", "pdg.cli", "service", "--port", str(port)], "service"

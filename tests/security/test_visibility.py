@@ -191,7 +191,7 @@ def test_hostile_frames_show_in_logs_statustext_and_live_counters(tmp_path: Path
     for reason in REASONS:
         assert record["decode_rejections"].get(reason, 0) >= 1, (reason, record)
         assert f"frame(s): {reason}" in events, (reason, events)
-        assert re.search(rf"WARNING .*link rejected \d+ frame\(s\): {reason}", vehicle_log)
+        assert re.search(rf"INFO .*link rejected \d+ frame\(s\): {reason}", vehicle_log)
 
 
 @pytest.mark.timeout(60)
