@@ -15,6 +15,7 @@ from service.guidance import DEFAULT_LAW
 from sim_vehicle.app import VehicleRunConfig, fly_all
 from sim_vehicle.scenario import load_scenario
 from sim_vehicle.simulate import SimulateConfig, run_cases
+from tests.scenario_text import SHORT_APPROACH
 
 IGNORED = {"wall_s"}  # the only field that depends on the machine
 
@@ -67,10 +68,13 @@ def test_lockstep_over_udp_reproduces_simulate(service_factory: Any, tmp_path: P
 
 @pytest.mark.timeout(180)
 def test_realtime_speed_1_lands(service_factory: Any, tmp_path: Path) -> None:
+    """At the wall clock's own pace, the last seconds of a descent (6 s, 60 samples)."""
     svc = service_factory()
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(SHORT_APPROACH)
     config = VehicleRunConfig(
-        case_id=1, ics=(10,), mode="realtime", speed=1.0, out_dir=tmp_path,
-        link=LinkOptions(port=svc.port),
+        scenario_path=scenario, case_id=1, ics=(0,), mode="realtime", speed=1.0,
+        out_dir=tmp_path, link=LinkOptions(port=svc.port),
     )  # fmt: skip
     (summary,) = fly_all(config, threading.Event())
     record = summary.as_dict()
@@ -79,8 +83,9 @@ def test_realtime_speed_1_lands(service_factory: Any, tmp_path: Path) -> None:
     modes = record["failsafe_samples"]
     # guided, and the fallback rare: unloaded only before the very first setpoint arrives; a
     # loaded machine can stall a setpoint past the 0.5 s hold now and then, not for 10 %
+    assert sum(modes.values()) == 60, modes
     assert modes.get("guided", 0) > 0, modes
-    assert modes.get("fallback", 0) <= 0.1 * 500, modes
+    assert modes.get("fallback", 0) <= 0.1 * 60, modes
     svc.stop()
 
 

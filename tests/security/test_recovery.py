@@ -23,21 +23,9 @@ from sim_vehicle.failsafe import FailsafeConfig
 from sim_vehicle.fault_sweep import RESTART_TRANSPORTS, RESTORED_EVENT
 from sim_vehicle.scenario import load_scenario
 from tests.pdg_command import pdg_in_group
-from tests.scenario_text import PAPER_VEHICLE_AND_MISSION
+from tests.scenario_text import SHORT_APPROACH
 from tests.service.test_server import drain
 
-SHORT_APPROACH = (
-    PAPER_VEHICLE_AND_MISSION.replace("tf_s = 50.0", "tf_s = 6.0")
-    + """
-[[cases]]
-id = 1
-name = "the last seconds of a descent"
-initial_states = [
-  { rx_m = 8.0, rz_m = 50.0, vx_m_s = -1.5, vz_m_s = -8.0 },
-  { rx_m = -6.0, rz_m = 50.0, vx_m_s = 1.0, vz_m_s = -7.0 },
-]
-"""
-)
 """Two landers, each 6 s of realtime flight: short enough for a test, long enough that the
 restarted service (up about 2 s after the kill at 0.5 s here) still has seconds to guide."""
 RESTART_AT_S = 0.5
