@@ -40,7 +40,7 @@ class IntakeLimits:
     per control sample)."""
     stranger_per_window: int = 4
     """Datagrams of one stranger let through to the decoder per window."""
-    strangers_per_window: int = 100
+    strangers_per_window: int = 1000
     """Datagrams of all strangers together let through to the decoder per window."""
     window_s: float = 0.1
     own_sockets: int = 1024
