@@ -502,6 +502,11 @@ class FaultyTransport(Closing):
         """Call ``callback`` whenever the inner transport queues a frame (it must notify)."""
         self.inner.set_notify(callback)  # type: ignore[attr-defined]
 
+    def connection_problem(self) -> str | None:
+        """The inner transport's, when it can tell why nothing comes through (zenoh)."""
+        check = getattr(self.inner, "connection_problem", None)
+        return None if check is None else check()
+
     def seconds_to_next_event(self) -> float | None:
         """Seconds until a delayed frame (either way) falls due; ``None`` when none is held."""
         with self._lock:

@@ -579,3 +579,15 @@ def test_a_vehicle_lands_through_a_faulty_memory_link() -> None:
     assert down["corrupted"] > 0
     assert sum(server.link.rejections.values()) > 0  # corrupted frames the service refused
     assert link_fault_summary(bus.endpoint("plain")) is None
+
+
+@pytest.mark.timeout(10)
+def test_a_faulty_transport_passes_on_why_its_inner_one_hears_nothing() -> None:
+    """A vehicle with injected faults still says why nothing came (its zenoh session connected
+    to nothing), and says nothing where its transport cannot tell (in memory)."""
+    bus = MemoryBus()
+    inner = bus.endpoint("a")
+    faulty = FaultyTransport(inner, None, LinkFaults(bernoulli_loss=0.5), np.random.default_rng(0))
+    assert faulty.connection_problem() is None
+    inner.connection_problem = lambda: "connected to nothing"  # type: ignore[attr-defined]
+    assert faulty.connection_problem() == "connected to nothing"
