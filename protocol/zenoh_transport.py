@@ -682,9 +682,10 @@ class ZenohServiceTransport(_ZenohEndpoint):
         """The payloads of ``samples``, at most the newest :data:`PER_SOURCE` of each vehicle:
         one that puts faster than that (a flood on its own key, which only its login may put
         on) loses its excess here, before decoding, and the others' samples go on."""
-        heard: list[tuple[str, zenoh.Sample]] = []
+        out: list[Datagram] = []
         peer_of, put = self._peers.of, zenoh.SampleKind.PUT
-        counts: Counter[str] = Counter()
+        counts: dict[str, int] = {}
+        crowded = False
         for sample in samples:
             if sample.kind != put:
                 continue
@@ -692,16 +693,21 @@ class ZenohServiceTransport(_ZenohEndpoint):
             if peer is None:
                 self.foreign_keys += 1
                 continue
-            counts[peer] += 1
-            heard.append((peer, sample))
+            count = counts[peer] = counts.get(peer, 0) + 1
+            crowded = crowded or count > PER_SOURCE
+            out.append(Datagram(peer, sample.payload.to_bytes()))
+        return self._newest_per_source(out, counts) if crowded else out
+
+    def _newest_per_source(self, heard: list[Datagram], counts: dict[str, int]) -> list[Datagram]:
+        """``heard`` less the oldest of each vehicle's datagrams beyond :data:`PER_SOURCE`."""
         excess = {peer: n - PER_SOURCE for peer, n in counts.items() if n > PER_SOURCE}
         out = []
-        for peer, sample in heard:
-            if excess and excess.get(peer, 0) > 0:
-                excess[peer] -= 1
+        for datagram in heard:
+            if excess.get(datagram.peer, 0) > 0:
+                excess[datagram.peer] -= 1
                 self.drops["source_limit"] += 1
                 continue
-            out.append(Datagram(peer, sample.payload.to_bytes()))
+            out.append(datagram)
         return out
 
     def set_notify(self, callback: Callable[[], None] | None) -> None:
