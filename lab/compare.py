@@ -2,11 +2,14 @@
 
 Writes ``OUT/comparison.md`` (generated, never hand-edited) and ``OUT/figures/fuel_ratio.png``:
 per law and case, the landed count, glide-slope violations, the worst miss and the fuel ratio
-(fuel / reference fuel, the reference being the fuel-optimal descent without disturbance).
+(fuel / reference fuel, the reference being the fuel-optimal descent without disturbance). Only
+certified references (:mod:`sim_vehicle.certification`) give a ratio; the page says how many
+were not certified.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -14,7 +17,7 @@ from pathlib import Path
 
 from service.guidance import LAWS
 from sim_vehicle.records import Record, case_summary
-from sim_vehicle.reference import add_fuel_ratios, reference_fuels
+from sim_vehicle.reference import add_fuel_ratios, reference_certificates
 from sim_vehicle.scenario import load_scenario
 from sim_vehicle.simulate import SimulateConfig, run_cases
 
@@ -28,21 +31,35 @@ class CompareConfig:
 
 def _row(law: str, case_id: int, records: Sequence[Record]) -> str:
     s = case_summary(records)
-    ratios = [r["fuel_ratio"] for r in records]
+    ratios = [r["fuel_ratio"] for r in records if math.isfinite(r["fuel_ratio"])]
+    spread = (
+        f"{min(ratios):.3f} | {sum(ratios) / len(ratios):.3f} | {max(ratios):.3f}"
+        if ratios
+        else "- | - | -"
+    )
     return (
         f"| {law} | {case_id} | {s['landed']}/{s['n']} | {s['precise']}/{s['n']} "
         f"| {s['cone_violations']} | {s['min_cone_margin_m']:.2f} | {s['max_miss_m']:.3g} "
-        f"| {min(ratios):.3f} | {sum(ratios) / len(ratios):.3f} | {max(ratios):.3f} |"
+        f"| {spread} | {s['n'] - len(ratios)} |"
     )
+
+
+def _pairs(keys: Sequence[tuple[int, int]]) -> str:
+    return ", ".join(f"case {c} IC {i}" for c, i in keys)
 
 
 def run(config: CompareConfig) -> int:
     scenario = load_scenario()
     case_ids = [c.id for c in scenario.cases]
     print("solving the fuel-optimal reference for every IC ...", file=sys.stderr)
-    fuels = reference_fuels(
+    references = reference_certificates(
         scenario, [(c, i) for c in case_ids for i in range(len(scenario.case(c).initial_states))]
     )
+    fuels = {key: ref.fuel_kg for key, ref in references.items()}
+    uncertified = sorted(
+        k for k, ref in references.items() if ref.result.solved and not ref.certified
+    )
+    unsolved = sorted(k for k, ref in references.items() if not ref.result.solved)
     lines = [
         "# Guidance laws against the fuel-optimal limit",
         "",
@@ -51,11 +68,20 @@ def run(config: CompareConfig) -> int:
         ">= -0.5 m at every sample, "
         "thrust box, miss <= 1 m, speed <= 1 m/s at tf); *precise* drops the cone and box "
         "conditions. Fuel ratio = fuel / fuel-optimal fuel of the same IC (lossless "
-        "convexification, 500 nodes, no disturbance; `pdg reference`).",
+        "convexification, 500 nodes, no disturbance; `pdg reference`), over the ICs whose "
+        "reference is certified (relaxation lossless, its thrust lands open loop); *no ratio* "
+        "counts the others.",
+        "",
+        f"References: {len(references) - len(uncertified) - len(unsolved)} of {len(references)} "
+        f"certified, {len(uncertified)} not certified"
+        + (f" ({_pairs(uncertified)})" if uncertified else "")
+        + f", {len(unsolved)} unsolved"
+        + (f" ({_pairs(unsolved)})" if unsolved else "")
+        + ".",
         "",
         "| law | case | landed | precise | cone violations | min cone margin [m] "
-        "| max miss [m] | fuel ratio min | mean | max |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| max miss [m] | fuel ratio min | mean | max | no ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     per_law: dict[str, list[Record]] = {}
     for law in config.laws:

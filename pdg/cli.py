@@ -30,7 +30,9 @@ LANDED_HELP = (
     "box. 'crashed' means ground contact (rz <= 0). An axis is saturated in a sample when "
     f"|F| >= {outcome.SATURATION_FRACTION:.0%} of its limit."
 )
-LAB_COMMANDS = ("bench", "capacity", "floor", "fuzz", "flood", "compare", "reproduce")
+LAB_COMMANDS = (
+    "bench", "capacity", "floor", "fuzz", "flood", "compare", "reproduce", "families", "mismatch",
+)  # fmt: skip
 REALTIME_COMMANDS = {"service", "vehicle", "demo", "faults", "bench", "capacity", "floor", "flood"}
 LOGGED_TO_OUT = {"vehicle", "demo", "faults", "bench"}
 """Commands whose output folder also gets their log, ``OUT/pdg.log``."""
@@ -156,6 +158,23 @@ def _float_list(value: str) -> tuple[float, ...]:
     if not all(math.isfinite(x) and x >= 0 for x in numbers):
         raise argparse.ArgumentTypeError("every value must be a finite number >= 0")
     return numbers
+
+
+def _seeds(value: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(int(x) for x in value.split(",") if x)
+    except ValueError:
+        raise argparse.ArgumentTypeError("use comma-separated seeds, e.g. 0,1,2") from None
+    if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError("give distinct seeds >= 0, e.g. 0,1,2")
+    return seeds
+
+
+def _paths(value: str) -> tuple[Path, ...]:
+    paths = tuple(Path(x) for x in value.split(",") if x)
+    if not paths:
+        raise argparse.ArgumentTypeError("give one or more files, comma-separated")
+    return paths
 
 
 def _names(choices: tuple[str, ...]) -> Callable[[str], tuple[str, ...]]:
@@ -405,12 +424,20 @@ def build_parser() -> argparse.ArgumentParser:
         "campaign",
         help="Monte Carlo campaign over dispersed descents, in parallel",
         description="Fly one law over randomly dispersed initial states, vehicles and "
-        "disturbances (sim_vehicle.dispersion); draws whose fuel-optimal reference is "
-        "infeasible are excluded from the landed rate. " + LANDED_HELP,
+        "disturbances inside the scenario's envelope (its [dispersion] table); draws whose "
+        "fuel-optimal reference is infeasible or not certified (relaxation not lossless, or "
+        "its thrust does not land open loop) are counted apart and excluded from the landed "
+        "rate. " + LANDED_HELP,
     )
     _add_law(p)
+    p.add_argument("--law-params", type=_law_params, default={}, help="JSON gain overrides")
     p.add_argument("--draws", type=_integer(1), default=1000, help="number of draws (1000)")
     _add_seed(p, "campaign")
+    p.add_argument(
+        "--no-disturbance",
+        action="store_true",
+        help="fly every draw with its disturbance off (the same draws; a [truth] bias stays)",
+    )
     p.add_argument("--workers", type=_integer(1), help="worker processes (default: CPU count)")
     _add_json(p, "the summary and records")
     _add_plots(p)
@@ -516,7 +543,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     lab = sub.add_parser(
         "lab",
-        help="benchmarks and experiments: bench, capacity, floor, fuzz, flood, compare, reproduce",
+        help="benchmarks and experiments: " + ", ".join(LAB_COMMANDS),
         description="The lab: measurements of the product, built on its public entries.",
     )
     _build_lab(lab.add_subparsers(dest="lab_command", required=True, metavar="EXPERIMENT"))
@@ -589,6 +616,92 @@ def _build_lab(sub: Any) -> None:
             help="folder for the page and its figures (e.g. docs to refresh the docs)",
         )
         _add_seed(p, "disturbance")
+
+    from lab.families import DEFAULT_DRAWS, DEFAULT_SEEDS
+    from lab.families import DEFAULT_LAWS as FAMILY_LAWS
+    from lab.mismatch import CASES
+    from lab.mismatch import DEFAULT_LAWS as MISMATCH_LAWS
+    from service.guidance import LAWS
+
+    p = sub.add_parser(
+        "families",
+        help="every law on every vehicle family, disturbance off and on: families.md",
+        description="Fly a campaign per family, law, disturbance setting (off, on) and seed; "
+        "write OUT/families.json, OUT/families.md and OUT/figures/.",
+    )
+    _add_lab_campaigns(p, FAMILY_LAWS, DEFAULT_DRAWS, DEFAULT_SEEDS, tuple(LAWS), "out/families")
+    p = sub.add_parser(
+        "mismatch",
+        help="the laws against a plant they are not told about; adaptive against frozen",
+        description="Fly every family under each case of the mismatch suite (a [truth]), "
+        "disturbance on, critic and critic-cone adaptive and frozen; write OUT/mismatch.json, "
+        "OUT/mismatch.md and OUT/figures/mismatch.png.",
+    )
+    _add_lab_campaigns(p, MISMATCH_LAWS, DEFAULT_DRAWS, DEFAULT_SEEDS, tuple(LAWS), "out/mismatch")
+    p.add_argument(
+        "--cases",
+        type=_names(tuple(CASES)),
+        default=tuple(CASES),
+        metavar="NAME,...",
+        help=f"which of the suite: {','.join(CASES)} (default all)",
+    )
+
+
+def _add_lab_campaigns(
+    p: argparse.ArgumentParser,
+    laws: tuple[str, ...],
+    draws: int,
+    seeds: tuple[int, ...],
+    choices: tuple[str, ...],
+    out: str,
+) -> None:
+    """The flags of a lab table built from campaigns (``families``, ``mismatch``)."""
+    p.add_argument(
+        "--scenarios",
+        type=_paths,
+        default=(),
+        metavar="FILE,...",
+        help="scenario TOMLs, one family each (default: every shipped scenario)",
+    )
+    p.add_argument(
+        "--laws",
+        type=_names(choices),
+        default=laws,
+        metavar="NAME,...",
+        help=f"laws ({','.join(laws)})",
+    )
+    p.add_argument(
+        "--draws", type=_integer(1), default=draws, metavar="N", help=f"draws per seed ({draws})"
+    )
+    p.add_argument(
+        "--seeds",
+        type=_seeds,
+        default=seeds,
+        metavar="S,...",
+        help=f"seeds ({','.join(map(str, seeds))})",
+    )
+    p.add_argument(
+        "--workers", type=_integer(1), metavar="N", help="worker processes (default: CPU count)"
+    )
+    p.add_argument(
+        "--reference-nodes",
+        type=_integer(2),
+        metavar="N",
+        help="SOCP intervals of the first solve (default 50; checked at 2x, refined at 500)",
+    )
+    p.add_argument(
+        "--cache-dir",
+        type=_folder,
+        metavar="DIR",
+        help="reference cache folder (default that of pdg campaign)",
+    )
+    p.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="solve the references afresh (still shared within the run)",
+    )
+    _add_out(p, out)
+    _add_quiet(p)
 
 
 # -- dispatch ------------------------------------------------------------------------------
@@ -756,8 +869,10 @@ def _campaign(args: argparse.Namespace) -> int:
     return run(
         CampaignConfig(
             law=args.law,
+            law_params=args.law_params,
             draws=args.draws,
             seed=args.seed,
+            disturbance=not args.no_disturbance,
             workers=args.workers,
             json_path=args.json_path,
             plots_dir=args.plots,
@@ -893,6 +1008,48 @@ def _reproduce(args: argparse.Namespace) -> int:
     return run(ReproduceConfig(out_dir=args.out, seed=args.seed))
 
 
+def _campaign_settings(args: argparse.Namespace) -> Any:
+    from lab.families import CampaignSettings
+    from sim_vehicle.campaign import REFERENCE_NODES
+    from sim_vehicle.reference_cache import default_cache_dir
+
+    return CampaignSettings(
+        draws=args.draws,
+        seeds=args.seeds,
+        workers=args.workers,
+        cache_dir=None if args.no_cache else (args.cache_dir or default_cache_dir()),
+        reference_nodes=args.reference_nodes or REFERENCE_NODES,
+        quiet=args.quiet,
+    )
+
+
+def _families(args: argparse.Namespace) -> int:
+    from lab.families import FamiliesConfig, run
+
+    return run(
+        FamiliesConfig(
+            out_dir=args.out,
+            scenarios=args.scenarios,
+            laws=args.laws,
+            settings=_campaign_settings(args),
+        )
+    )
+
+
+def _mismatch(args: argparse.Namespace) -> int:
+    from lab.mismatch import MismatchConfig, run
+
+    return run(
+        MismatchConfig(
+            out_dir=args.out,
+            scenarios=args.scenarios,
+            laws=args.laws,
+            cases=args.cases,
+            settings=_campaign_settings(args),
+        )
+    )
+
+
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "simulate": _simulate,
     "demo": _demo,
@@ -911,6 +1068,8 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "flood": _flood,
     "compare": _compare,
     "reproduce": _reproduce,
+    "families": _families,
+    "mismatch": _mismatch,
 }
 
 

@@ -27,6 +27,11 @@ class GroupStep:
     force_n: Array  # (n, 2); rows where ``ok`` is false are unspecified
     ok: np.ndarray  # (n,) bool: False where the law failed that vehicle
     residual: Array  # (n,) the law's residual, NaN where it reports none
+    degraded: np.ndarray  # (n,) bool: the law flies a degraded mode (its ``no_gate``)
+
+
+_NONE = np.zeros(1, dtype=bool)
+_NONE.flags.writeable = False
 
 
 class LawGroup:
@@ -53,23 +58,24 @@ class LawGroup:
         pending = self._pending
         if not pending or not any(name in pending for name in names):  # the usual tick
             slot = self._slot
-            ok, force, residual = self._step_rows([slot[name] for name in names], observations)
-            return GroupStep(force, ok, residual)
+            return GroupStep(*self._step_rows([slot[name] for name in names], observations))
         n = len(names)
         ok = np.ones(n, dtype=bool)
         fresh = [i for i, name in enumerate(names) if name in pending]
         ok[fresh] = self._reset([names[i] for i in fresh], take(observations, fresh))
         force = np.zeros((n, 2))
         residual = np.full(n, np.nan)
+        degraded = np.zeros(n, dtype=bool)
         rows = np.flatnonzero(ok)
         if rows.size:
             slots = [self._slot[names[i]] for i in rows.tolist()]
             obs = observations if rows.size == n else take(observations, rows)
             stepped = self._step_rows(slots, obs)
-            ok[rows] = stepped[0]  # a row that failed keeps ok False
-            force[rows] = stepped[1]
+            force[rows] = stepped[0]
+            ok[rows] = stepped[1]  # a row that failed keeps ok False
             residual[rows] = stepped[2]
-        return GroupStep(force, ok, residual)
+            degraded[rows] = stepped[3]
+        return GroupStep(force, ok, residual, degraded)
 
     # -- internals ------------------------------------------------------------------------------
 
@@ -126,8 +132,8 @@ class LawGroup:
 
     def _step_rows(
         self, slots: list[int], observations: ObservationBatch
-    ) -> tuple[np.ndarray, Array, Array]:
-        """(ok, force, residual) for the members in ``slots``; their states are advanced
+    ) -> tuple[Array, np.ndarray, Array, np.ndarray]:
+        """(force, ok, residual, degraded) for the members in ``slots``; their states are advanced
         where ok. A tick that steps every member steps the group's batch as it is, in slot
         order, without selecting rows out of it and back."""
         assert self._problems is not None  # every member in ``slots`` has been reset
@@ -151,13 +157,15 @@ class LawGroup:
                 raise ValueError(f"law returned forces of shape {force.shape}")
         except Exception:  # find the rows that fail, and step the others
             if n == 1:
-                return np.zeros(1, dtype=bool), np.zeros((1, 2)), np.full(1, np.nan)
+                return np.zeros((1, 2)), np.zeros(1, dtype=bool), np.full(1, np.nan), _NONE
             return self._step_one_by_one(slots, observations)
         residual = (
             np.full(n, np.nan)
             if info.residual is None
             else np.asarray(info.residual, dtype=float).reshape(n)
         )
+        flag = info.extra.get("no_gate")
+        degraded = np.zeros(n, dtype=bool) if flag is None else np.asarray(flag, dtype=bool)
         ok = np.asarray(np.isfinite(force).all(axis=1))
         if ok.all():
             self._states = new_states if whole else put(self._states, index, new_states)
@@ -168,17 +176,16 @@ class LawGroup:
         if order is not None:  # back to the order of ``slots``
             back = np.empty(n, dtype=int)
             back[order] = np.arange(n)
-            return ok[back], force[back], residual[back]
-        return ok, force, residual
+            return force[back], ok[back], residual[back], degraded[back]
+        return force, ok, residual, degraded
 
     def _step_one_by_one(
         self, slots: list[int], observations: ObservationBatch
-    ) -> tuple[np.ndarray, Array, Array]:
+    ) -> tuple[Array, np.ndarray, Array, np.ndarray]:
         n = len(slots)
-        ok, force, residual = np.zeros(n, dtype=bool), np.zeros((n, 2)), np.full(n, np.nan)
+        force, ok = np.zeros((n, 2)), np.zeros(n, dtype=bool)
+        residual, degraded = np.full(n, np.nan), np.zeros(n, dtype=bool)
         for i in range(n):
-            one_ok, one_force, one_residual = self._step_rows(
-                slots[i : i + 1], take(observations, [i])
-            )
-            ok[i], force[i], residual[i] = one_ok[0], one_force[0], one_residual[0]
-        return ok, force, residual
+            one = self._step_rows(slots[i : i + 1], take(observations, [i]))
+            force[i], ok[i], residual[i], degraded[i] = one[0][0], one[1][0], one[2][0], one[3][0]
+        return force, ok, residual, degraded

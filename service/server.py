@@ -94,6 +94,7 @@ class Peer:
     opens one (after a service restart, in the sample the vehicle re-announces, not the next)."""
     last_heard_s: float = -1e9  # service clock when it last spoke as its system id
     component_id: int = 1  # of the first frame heard: with the system id, its MAVLink source
+    degraded_reported: bool = False  # the law's degraded mode has been reported for its session
 
 
 @dataclass(frozen=True)
@@ -317,6 +318,7 @@ class GuidanceServer:
         if peer.session is None or peer.session.announcement != msg:
             law_name, params = self.config.law_for(peer.name)
             peer.session = Session(peer.name, law_name, self._group(law_name, params), msg)
+            peer.degraded_reported = False
             log.info("vehicle %s: session opened with law %s", peer.name, law_name)
         if not peer.started:
             self._send(CommandRequest(Command.MISSION_START, peer.system_id), peer)
@@ -360,13 +362,23 @@ class GuidanceServer:
         )
         step = group.step([peer.name for peer, _ in members], observations)
         now = self._clock()
-        for (peer, state), ok, force, residual in zip(
-            members, step.ok.tolist(), step.force_n, step.residual.tolist(), strict=True
+        for (peer, state), ok, force, residual, degraded in zip(
+            members,
+            step.ok.tolist(),
+            step.force_n,
+            step.residual.tolist(),
+            step.degraded.tolist(),
+            strict=True,
         ):
             session = peer.session
             if not ok or session is None:
                 self._reject(peer, "law_error")
                 continue
+            if degraded and not peer.degraded_reported:
+                peer.degraded_reported = True
+                text = "guidance degraded: no braking gate at any thrust, aiming at the target"
+                log.warning("vehicle %s: %s", peer.name, text)
+                self._send(StatusText(MAV_SEVERITY_WARNING, text), peer)
             peer.setpoints += 1
             self._send(Setpoint(state.time_s, force, SetpointKind.FORCE), peer)
             if peer.first_setpoint_s is None:

@@ -11,7 +11,8 @@ bit-identical per row to their scalar forms at any N, and everything else here i
 (IEEE rounding of float64 to float32) or a copy.
 
 A descent that touches the ground (rz <= 0) before tf stops there, as the scalar lander does;
-the others go on without it.
+the others go on without it. A ``truth`` (the scenario's ``[truth]``) is every descent's plant
+on top of its vehicle, as the scalar lander flies it; the law sees the vehicles as given.
 
 No clock, no I/O and no logging: the caller times the batch.
 """
@@ -29,7 +30,7 @@ from sim_vehicle.closed_loop import guidance_problem
 from sim_vehicle.disturbance import noise_table
 from sim_vehicle.dynamics import Array, Plant, propagate_many
 from sim_vehicle.outcome import Outcome, Trajectory, evaluate
-from sim_vehicle.scenario import Disturbance, InitialState, Mission, Vehicle
+from sim_vehicle.scenario import Disturbance, InitialState, Mission, Truth, Vehicle
 from sim_vehicle.telemetry import float32, received_command, time_ms
 
 
@@ -64,9 +65,11 @@ def fly_many(
     disturbances: Sequence[Disturbance],
     initials: Sequence[InitialState],
     rngs: Sequence[np.random.Generator],
+    truth: Truth | None = None,
 ) -> list[Flown]:
-    """Fly descent i from ``initials[i]`` with ``vehicles[i]``, ``disturbances[i]`` and the
-    noise of ``rngs[i]`` for every i at once, to tf or ground contact; score each."""
+    """Fly descent i from ``initials[i]`` with ``vehicles[i]`` (as announced; ``truth`` the
+    plant on top of each), ``disturbances[i]`` and the noise of ``rngs[i]`` for every i at
+    once, to tf or ground contact; score each."""
     n = len(vehicles)
     if not (len(disturbances) == len(initials) == len(rngs) == n):
         raise ValueError("need one vehicle, disturbance, initial state and rng per descent")
@@ -77,16 +80,19 @@ def fly_many(
         [noise_table(d, rng, steps) for d, rng in zip(disturbances, rngs, strict=True)]
     )
     problems = ProblemBatch.of([guidance_problem(v, mission) for v in vehicles])
-    plant = Plant.of(list(vehicles), list(disturbances))
+    plant = Plant.of(list(vehicles), list(disturbances), truth=truth)
+    wet = [v.wet_mass_kg if truth is None else truth.plant_vehicle(v).wet_mass_kg for v in vehicles]
     x = np.array(
         [
-            [ic.rx_m, ic.rz_m, ic.vx_m_s, ic.vz_m_s, v.wet_mass_kg]
-            for ic, v in zip(initials, vehicles, strict=True)
+            [ic.rx_m, ic.rz_m, ic.vx_m_s, ic.vz_m_s, m0]
+            for ic, m0 in zip(initials, wet, strict=True)
         ],
         dtype=np.float64,
     )
+    if plant.lagged:  # the engine's delivered thrust: none before the first command
+        x = np.hstack([x, np.full((n, 2), np.nan)])
     states = np.empty((steps + 1, n, 5))
-    states[0] = x
+    states[0] = x[:, :5]
     forces = np.empty((steps, n, 2))
     weights: Array | None = None  # (steps, n, k) once the law reports weights
     weighted = np.zeros(steps, dtype=bool)  # the samples whose step reported them
@@ -106,7 +112,7 @@ def fly_many(
             weighted[k] = True
         t_s = np.full(len(rows), k * mission.dt_s)
         x = propagate_many(t_s, x, command, plant, mission, noise[rows, k])
-        states[k + 1, rows] = x
+        states[k + 1, rows] = x[:, :5]
         flown[rows] = k + 1
         if k + 1 >= steps:
             break

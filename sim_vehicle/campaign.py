@@ -2,7 +2,14 @@
 
 Draw ``i`` of seed ``s`` takes its dispersion (:mod:`sim_vehicle.dispersion`) from
 ``default_rng([s, i])`` and its flight's disturbance noise from ``default_rng([s, i, 1])``, so
-a draw's record does not depend on the worker count, the batching or the chunking.
+a draw's record does not depend on the worker count, the batching or the chunking. With the
+disturbance off (``disturbance=False``, ``--no-disturbance``) every draw is the same draw with
+its amplitude and noise sigma set to 0 (the same variates are taken, so the initial states and
+vehicles do not change; a ``[truth]``'s bias stays: it is model mismatch). The draws
+lie inside the scenario's family envelope (its ``[dispersion]``, else the bounding box of its
+initial states: :func:`~sim_vehicle.dispersion.envelope`), and every flight, in-process or
+SITL, flies the scenario's ``[truth]`` on top of its dispersed vehicle (the law and the
+reference see the dispersed vehicle as announced).
 
 Two kinds of work make a campaign, spread over a :class:`~concurrent.futures.ProcessPoolExecutor`
 (spawned workers) or flown in this process with one worker:
@@ -23,10 +30,14 @@ Two kinds of work make a campaign, spread over a :class:`~concurrent.futures.Pro
   (:mod:`sim_vehicle.reference_cache`); the records are the same either way, and a record's
   ``reference_wall_s`` is what its solve took when it was made.
 
-A draw whose reference is not solved (status outside ``fuel_optimal.SOLVED``, almost always
-``infeasible``: no admissible descent exists) is recorded with ``feasible: false`` and left out
-of the law's statistics; it is not a failure of the law. Without the reference ``feasible`` is
-null and every draw counts.
+A draw is ``feasible: true`` only when its reference is certified
+(:mod:`sim_vehicle.certification`: the relaxation is lossless and the reference's thrust, flown
+open loop, lands). A draw whose reference is not solved (almost always ``infeasible``: no
+admissible descent exists) or not certified (``not_lossless``, ``not_landed``: the solution's
+fuel is fictitious or its thrust does not land the vehicle) is recorded with
+``feasible: false`` and left out of the law's statistics, counted apart as infeasible or
+uncertified; it is not a failure of the law. Without the reference ``feasible`` is null and
+every draw counts.
 
 The reference's verdict and fuel are those of a discretised problem (see
 :data:`~sim_vehicle.reference.REFERENCE_NODES`): accurate to ~0.05 % for the bulk of draws,
@@ -37,6 +48,7 @@ continuous optimum.
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import sys
@@ -44,8 +56,9 @@ import tempfile
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from concurrent.futures import wait as wait_futures
 from dataclasses import asdict, dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
@@ -56,12 +69,14 @@ import numpy as np
 from pdg_errors import ConfigError
 from service import announcement as service_announcement
 from service.guidance import DEFAULT_LAW, LAWS, make_law
-from service.guidance.fuel_optimal import SOLVED
 from sim_vehicle import announcement as vehicle_announcement
+from sim_vehicle import certification, dynamics
+from sim_vehicle import outcome as scoring
 from sim_vehicle import reference as reference_module
 from sim_vehicle.batch_flight import fly_many, supports_batches
+from sim_vehicle.certification import NOT_LANDED, NOT_LOSSLESS, UNCERTIFIED
 from sim_vehicle.closed_loop import fly
-from sim_vehicle.dispersion import Dispersion, Draw, dispersion_rng, draw, flight_rng
+from sim_vehicle.dispersion import Dispersion, Draw, dispersion_rng, draw, envelope, flight_rng
 from sim_vehicle.records import Record
 from sim_vehicle.reference import (
     REFERENCE_NODES,
@@ -86,7 +101,10 @@ __all__ = [
     "REFINE_TOLERANCE",
     "CampaignConfig",
     "CampaignRun",
+    "campaign_draw",
+    "campaign_pool",
     "fly_campaign",
+    "json_safe",
     "run",
     "run_campaign",
     "solve_draw_reference",
@@ -112,6 +130,8 @@ WALL_FIELDS = ("wall_s", "reference_wall_s")
 @dataclass(frozen=True)
 class CampaignConfig:
     law: str = DEFAULT_LAW
+    law_params: Mapping[str, Any] = field(default_factory=dict)
+    """The law's parameter overrides (:func:`service.guidance.make_law`); in-process only."""
     draws: int = 1000
     seed: int = 0
     workers: int | None = None
@@ -122,7 +142,8 @@ class CampaignConfig:
     reference_nodes: int = REFERENCE_NODES
     refine_nodes: int = REFINE_NODES
     scenario_path: Path | None = None
-    dispersion: Dispersion = field(default_factory=Dispersion)
+    dispersion: Dispersion | None = None
+    """The draws' envelope; None: the scenario's (:func:`~sim_vehicle.dispersion.envelope`)."""
     quiet: bool = False
     cache_dir: Path | None = None
     """Reference cache folder (:mod:`sim_vehicle.reference_cache`); None: no cache."""
@@ -135,10 +156,15 @@ class CampaignConfig:
     folder, removed afterwards."""
     sitl_wave: int = SITL_WAVE
     """SITL vehicles flown at once."""
+    disturbance: bool = True
+    """False: every draw flies with its disturbance off (amplitude and sigma 0)."""
 
     def __post_init__(self) -> None:
         if self.law not in LAWS:
             raise ConfigError("law", f"unknown law {self.law!r}; choose one of {sorted(LAWS)}")
+        make_law(self.law, **self.law_params)  # a bad parameter is a ConfigError law_params
+        if self.sitl and self.law_params:
+            raise ConfigError("law_params", "not supported with sitl (the service flies defaults)")
         if self.draws < 1:
             raise ConfigError("draws", f"must be >= 1, got {self.draws}")
         if self.seed < 0:
@@ -166,6 +192,8 @@ class FlightTask:
     scenario: Scenario
     dispersion: Dispersion
     batched: bool = True
+    law_params: Mapping[str, Any] = field(default_factory=dict)
+    disturbance: bool = True
 
 
 @dataclass(frozen=True)
@@ -189,14 +217,22 @@ class ReferenceTask:
     refine_nodes: int
 
 
-def draw_of(task: FlightTask | ReferenceTask, index: int) -> Draw:
-    return draw(task.dispersion, task.scenario, dispersion_rng(task.seed, index))
+def campaign_draw(
+    spec: Dispersion, scenario: Scenario, seed: int, index: int, disturbance: bool = True
+) -> Draw:
+    """Draw ``index`` of seed ``seed``; with ``disturbance`` false, the same draw with its
+    disturbance off."""
+    d = draw(spec, scenario, dispersion_rng(seed, index))
+    return d if disturbance else replace(d, disturbance=d.disturbance.off)
 
 
 def fly_task(task: FlightTask) -> list[FlightPart]:
     """Worker entry point: fly the task's draws, together when the law allows."""
-    law = make_law(task.law)
-    draws = [draw_of(task, i) for i in task.indices]
+    law = make_law(task.law, **task.law_params)
+    draws = [
+        campaign_draw(task.dispersion, task.scenario, task.seed, i, task.disturbance)
+        for i in task.indices
+    ]
     mission = task.scenario.mission
     if task.batched and supports_batches(law):
         start = time.perf_counter()
@@ -207,6 +243,7 @@ def fly_task(task: FlightTask) -> list[FlightPart]:
             [d.disturbance for d in draws],
             [d.initial for d in draws],
             [flight_rng(task.seed, i) for i in task.indices],
+            task.scenario.truth,
         )
         wall = (time.perf_counter() - start) / len(draws)
         return [
@@ -215,7 +252,8 @@ def fly_task(task: FlightTask) -> list[FlightPart]:
         ]
     parts = []
     for i, d in zip(task.indices, draws, strict=True):
-        result = fly(law, d.vehicle, mission, d.disturbance, d.initial, flight_rng(task.seed, i))
+        rng = flight_rng(task.seed, i)
+        result = fly(law, d.vehicle, mission, d.disturbance, d.initial, rng, task.scenario.truth)
         parts.append(FlightPart(i, result.outcome.as_dict(), result.wall_s))
     return parts
 
@@ -224,14 +262,30 @@ def solve_task(task: ReferenceTask) -> list[tuple[int, CachedReference]]:
     """Worker entry point: each draw's reference, as the record keeps it."""
     out = []
     for i in task.indices:
-        d = draw_of(task, i)
+        d = campaign_draw(task.dispersion, task.scenario, task.seed, i)
         start = time.perf_counter()
         ref = solve_draw_reference(
             replace(task.scenario, vehicle=d.vehicle), d.initial, task.nodes, task.refine_nodes
         )
         wall = time.perf_counter() - start
-        out.append((i, CachedReference(ref.status, float(ref.fuel_kg), ref.nodes, wall)))
+        cert = ref.certificate
+        entry = CachedReference(
+            status=cert.status,
+            fuel_kg=float(ref.result.fuel_kg),
+            nodes=ref.nodes,
+            wall_s=wall,
+            solver_status=cert.solver_status,
+            slack_max_m_s2=cert.slack_max_m_s2,
+            open_loop_miss_m=cert.open_loop_miss_m,
+            open_loop_speed_m_s=cert.open_loop_speed_m_s,
+            open_loop_min_cone_margin_m=cert.open_loop_min_cone_margin_m,
+        )
+        out.append((i, entry))
     return out
+
+
+def _finite(value: float) -> float | None:
+    return value if math.isfinite(value) else None
 
 
 def make_record(
@@ -243,7 +297,12 @@ def make_record(
     reference: CachedReference | None,
     refine_nodes: int,
 ) -> Record:
-    """Draw ``index``'s record: its dispersion, its flight's outcome and its reference."""
+    """Draw ``index``'s record: its dispersion, its flight's outcome and its reference.
+
+    ``feasible`` is true only for a certified reference; the ``reference_*`` fields carry its
+    certified and solver statuses, slack and open-loop flight, and the fuel and ``fuel_ratio``
+    only when certified.
+    """
     record: Record = {
         "draw": index,
         "law": law,
@@ -253,20 +312,32 @@ def make_record(
         "wall_s": flight.wall_s,
         "feasible": None,
         "reference_status": None,
+        "reference_solver_status": None,
         "reference_fuel_kg": None,
         "fuel_ratio": None,
         "reference_nodes": None,
         "reference_refined": None,
+        "reference_slack_max_m_s2": None,
+        "reference_open_loop_miss_m": None,
+        "reference_open_loop_speed_m_s": None,
+        "reference_open_loop_min_cone_margin_m": None,
         "reference_wall_s": None,
     }
     if reference is not None:
-        solved = reference.status in SOLVED
-        record["reference_wall_s"] = reference.wall_s
-        record["reference_nodes"] = reference.nodes
-        record["reference_refined"] = reference.nodes == refine_nodes
-        record["reference_status"] = reference.status
-        record["feasible"] = solved
-        ratio = fuel_ratio(flight.outcome["fuel_kg"], reference.fuel_kg if solved else None)
+        certified = reference.certified
+        record.update(
+            feasible=certified,
+            reference_status=reference.status,
+            reference_solver_status=reference.solver_status,
+            reference_nodes=reference.nodes,
+            reference_refined=reference.nodes == refine_nodes,
+            reference_slack_max_m_s2=_finite(reference.slack_max_m_s2),
+            reference_open_loop_miss_m=_finite(reference.open_loop_miss_m),
+            reference_open_loop_speed_m_s=_finite(reference.open_loop_speed_m_s),
+            reference_open_loop_min_cone_margin_m=_finite(reference.open_loop_min_cone_margin_m),
+            reference_wall_s=reference.wall_s,
+        )
+        ratio = fuel_ratio(flight.outcome["fuel_kg"], reference.fuel_kg if certified else None)
         if ratio is not None:
             record["reference_fuel_kg"] = float(reference.fuel_kg)
             record["fuel_ratio"] = ratio
@@ -274,6 +345,11 @@ def make_record(
 
 
 # --- planning and running ---------------------------------------------------------------------
+
+
+def dispersion_of(config: CampaignConfig, scenario: Scenario) -> Dispersion:
+    """The campaign's envelope: the config's, else the scenario's family envelope."""
+    return config.dispersion if config.dispersion is not None else envelope(scenario)
 
 
 def flight_tasks(config: CampaignConfig, scenario: Scenario, workers: int) -> list[FlightTask]:
@@ -286,8 +362,10 @@ def flight_tasks(config: CampaignConfig, scenario: Scenario, workers: int) -> li
             config.seed,
             tuple(range(start, min(start + size, config.draws))),
             scenario,
-            config.dispersion,
+            dispersion_of(config, scenario),
             config.batched,
+            dict(config.law_params),
+            config.disturbance,
         )
         for start in range(0, config.draws, size)
     ]
@@ -301,7 +379,7 @@ def reference_tasks(
             config.seed,
             tuple(indices[k : k + REFERENCE_CHUNK]),
             scenario,
-            config.dispersion,
+            dispersion_of(config, scenario),
             config.reference_nodes,
             config.refine_nodes,
         )
@@ -341,15 +419,32 @@ class _Progress:
                 self._bar.update(ticks)
 
 
+def campaign_pool(workers: int) -> ProcessPoolExecutor:
+    """A pool of ``workers`` spawned processes that several campaigns may share
+    (:func:`fly_campaign`'s ``executor``: each worker compiles each SOCP size once)."""
+    # spawn, not fork: the parent may hold threads (zenoh, BLAS) that fork would not copy
+    return ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
+
+
 def fly_campaign(
-    config: CampaignConfig, scenario: Scenario, progress: TextIO | None = None
+    config: CampaignConfig,
+    scenario: Scenario,
+    progress: TextIO | None = None,
+    *,
+    label: str | None = None,
+    executor: Executor | None = None,
 ) -> CampaignRun:
-    """Fly every draw and solve its reference; the records sorted by draw index."""
+    """Fly every draw and solve its reference; the records sorted by draw index.
+
+    ``label`` names the progress bar (default: the law and seed); ``executor`` runs the tasks
+    (a :func:`campaign_pool`) instead of a pool of the config's workers made for this call.
+    """
     start = time.perf_counter()
     workers = config.workers or os.cpu_count() or 1
     cache = ReferenceCache(config.cache_dir) if config.cache_dir and config.reference else None
+    spec = dispersion_of(config, scenario)
     draws = [
-        draw(config.dispersion, scenario, dispersion_rng(config.seed, i))
+        campaign_draw(spec, scenario, config.seed, i, config.disturbance)
         for i in range(config.draws)
     ]
     references: dict[int, CachedReference] = {}
@@ -357,7 +452,12 @@ def fly_campaign(
     if config.reference and cache is not None:
         settings = draw_reference_settings(config.reference_nodes, config.refine_nodes)
         fingerprint = solver_fingerprint(
-            reference_module, vehicle_announcement, service_announcement
+            reference_module,
+            certification,
+            dynamics,
+            scoring,
+            vehicle_announcement,
+            service_announcement,
         )
         for i, d in enumerate(draws):
             keys[i] = reference_key(d.vehicle, scenario.mission, d.initial, settings, fingerprint)
@@ -368,7 +468,8 @@ def fly_campaign(
     flights: dict[int, FlightPart] = {}
     flight_end = [start]
     sitl_result: dict[str, Any] | None = None
-    label = f"{config.law} seed {config.seed}" + (" sitl" if config.sitl else "")
+    if label is None:
+        label = f"{config.law} seed {config.seed}" + (" sitl" if config.sitl else "")
     with progress_bar(progress, config.draws, label, "draw") as bar:
         tracker = _Progress(bar, config.draws, 2 if config.reference else 1)
         tracker.done(sorted(references))
@@ -401,13 +502,13 @@ def fly_campaign(
                 took_references,
                 tracker.done,
             )
-        elif workers == 1:
+        elif workers == 1 and executor is None:
             for ftask in ftasks:
                 took_flights(fly_task(ftask))
             for rtask in rtasks:
                 took_references(solve_task(rtask))
         else:
-            _in_pool(workers, ftasks, rtasks, took_flights, took_references, lambda: None)
+            _in_pool(workers, ftasks, rtasks, took_flights, took_references, lambda: None, executor)
     records = [
         make_record(
             config.law,
@@ -436,39 +537,54 @@ def _in_pool(
     took_flights: Callable[[list[FlightPart]], None],
     took_references: Callable[[list[tuple[int, CachedReference]]], None],
     meanwhile: Callable[[], None],
+    executor: Executor | None = None,
 ) -> None:
-    """Run the tasks on ``workers`` spawned processes, flights first (the big ones), while this
-    thread runs ``meanwhile``; each result is taken in as it comes (on the pool's thread)."""
-    # spawn, not fork: the parent may hold threads (zenoh, BLAS) that fork would not copy
-    context = get_context("spawn")
-    count = min(workers, len(ftasks) + len(rtasks))
+    """Run the tasks on ``executor``, or else on ``workers`` spawned processes, flights first
+    (the big ones), while this thread runs ``meanwhile``; each result is taken in as it comes
+    (on the pool's thread)."""
+    if executor is not None:
+        _run_tasks(executor, ftasks, rtasks, took_flights, took_references, meanwhile)
+        return
+    with campaign_pool(max(1, min(workers, len(ftasks) + len(rtasks)))) as ex:
+        _run_tasks(ex, ftasks, rtasks, took_flights, took_references, meanwhile)
+
+
+def _run_tasks(
+    ex: Executor,
+    ftasks: Sequence[FlightTask],
+    rtasks: Sequence[ReferenceTask],
+    took_flights: Callable[[list[FlightPart]], None],
+    took_references: Callable[[list[tuple[int, CachedReference]]], None],
+    meanwhile: Callable[[], None],
+) -> None:
     futures: list[Future[Any]] = []
-    with ProcessPoolExecutor(max(count, 1), mp_context=context) as ex:
-        lock = threading.Lock()
+    lock = threading.Lock()
 
-        def taking(take: Callable[[Any], None]) -> Callable[[Future[Any]], None]:
-            def done(future: Future[Any]) -> None:
-                if future.exception() is None:
-                    with lock:
-                        take(future.result())
+    def taking(take: Callable[[Any], None]) -> Callable[[Future[Any]], None]:
+        def done(future: Future[Any]) -> None:
+            if future.exception() is None:
+                with lock:
+                    take(future.result())
 
-            return done
+        return done
 
-        for ftask in ftasks:
-            future: Future[Any] = ex.submit(fly_task, ftask)
-            future.add_done_callback(taking(took_flights))
-            futures.append(future)
-        for rtask in rtasks:
-            future = ex.submit(solve_task, rtask)
-            future.add_done_callback(taking(took_references))
-            futures.append(future)
-        try:
-            meanwhile()
-            for future in futures:
-                future.result()  # raises a worker's exception here
-        except BaseException:
-            ex.shutdown(wait=True, cancel_futures=True)  # what has not started never will
-            raise
+    for ftask in ftasks:
+        future: Future[Any] = ex.submit(fly_task, ftask)
+        future.add_done_callback(taking(took_flights))
+        futures.append(future)
+    for rtask in rtasks:
+        future = ex.submit(solve_task, rtask)
+        future.add_done_callback(taking(took_references))
+        futures.append(future)
+    try:
+        meanwhile()
+        for future in futures:
+            future.result()  # raises a worker's exception here
+    except BaseException:
+        for future in futures:  # what has not started never will
+            future.cancel()
+        wait_futures(futures)
+        raise
 
 
 def _fly_sitl_campaign(
@@ -560,15 +676,29 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def summarise(records: Sequence[Record]) -> dict[str, Any]:
-    """Campaign statistics over the feasible draws (``feasible`` not false).
+def uncertified_draws(records: Sequence[Record]) -> list[Record]:
+    """The draws whose reference was solved but not certified."""
+    return [r for r in records if r["reference_status"] in UNCERTIFIED]
 
-    Draws with ``feasible: false`` are counted apart (with how many the law still landed or
-    crashed) and enter no rate or percentile. ``fuel_ratio`` percentiles use the draws that have
-    one.
+
+def infeasible_draws(records: Sequence[Record]) -> list[Record]:
+    """The draws whose reference the solver did not solve (almost always infeasible)."""
+    return [
+        r for r in records if r["feasible"] is False and r["reference_status"] not in UNCERTIFIED
+    ]
+
+
+def summarise(records: Sequence[Record]) -> dict[str, Any]:
+    """Campaign statistics over the certified-feasible draws (``feasible`` not false).
+
+    The other draws are counted apart, with how many the law still landed or crashed:
+    ``infeasible`` (the solver found no solution) and ``uncertified`` (a solution that
+    certification rejected: ``not_lossless`` or ``not_landed``). They enter no rate or
+    percentile. ``fuel_ratio`` percentiles use the draws that have one.
     """
     population = [r for r in records if r["feasible"] is not False]
-    excluded = [r for r in records if r["feasible"] is False]
+    uncertified = uncertified_draws(records)
+    infeasible = infeasible_draws(records)
     n = len(population)
     landed = sum(bool(r["landed"]) for r in population)
     ci = wilson_interval(landed, n)
@@ -578,7 +708,10 @@ def summarise(records: Sequence[Record]) -> dict[str, Any]:
         "draws": len(records),
         "reference": any(r["reference_status"] is not None for r in records),
         "feasible": n,
-        "infeasible": len(excluded),
+        "infeasible": len(infeasible),
+        "uncertified": len(uncertified),
+        "not_lossless": sum(r["reference_status"] == NOT_LOSSLESS for r in uncertified),
+        "not_landed": sum(r["reference_status"] == NOT_LANDED for r in uncertified),
         "reference_status": dict(
             Counter(r["reference_status"] for r in records if r["reference_status"] is not None)
         ),
@@ -589,8 +722,10 @@ def summarise(records: Sequence[Record]) -> dict[str, Any]:
         "crashed": sum(bool(r["crashed"]) for r in population),
         "cone_violated": sum(bool(r["cone_violated"]) for r in population),
         "box_violated": sum(bool(r["box_violated"]) for r in population),
-        "infeasible_landed": sum(bool(r["landed"]) for r in excluded),
-        "infeasible_crashed": sum(bool(r["crashed"]) for r in excluded),
+        "infeasible_landed": sum(bool(r["landed"]) for r in infeasible),
+        "infeasible_crashed": sum(bool(r["crashed"]) for r in infeasible),
+        "uncertified_landed": sum(bool(r["landed"]) for r in uncertified),
+        "uncertified_crashed": sum(bool(r["crashed"]) for r in uncertified),
         "reference_refined": sum(bool(r["reference_refined"]) for r in records),
     }
     for name in TAIL_STATS:
@@ -619,14 +754,21 @@ def format_summary(summary: dict[str, Any]) -> str:
     if ci is not None:
         rate_text += f" (95 % CI {ci[0]:.1%}-{ci[1]:.1%})"
     feasible = (
-        f"{s['feasible']}/{s['draws']} feasible ({s['infeasible']} infeasible excluded; "
-        f"the law landed {s['infeasible_landed']} and crashed {s['infeasible_crashed']} of them)"
+        f"{s['feasible']}/{s['draws']} certified feasible; excluded: {s['infeasible']} "
+        f"infeasible (the law landed {s['infeasible_landed']} and crashed "
+        f"{s['infeasible_crashed']} of them), {s['uncertified']} not certified "
+        f"({s['not_lossless']} not lossless, {s['not_landed']} not landed open loop; the law "
+        f"landed {s['uncertified_landed']} and crashed {s['uncertified_crashed']} of them)"
         if s["reference"]
         else f"{s['draws']} draws (no reference: feasibility not checked, every draw counts)"
     )
+    params = s.get("law_params")
+    law = s["law"] + (f" {json.dumps(params)}" if params else "")
+    off = "" if s.get("disturbance", True) else ", disturbance off"
     lines = [
-        f"campaign: law {s['law']}, seed {s['seed']}, {feasible}",
-        f"landed {s['landed']}/{s['feasible']} = {rate_text}; precise {s['precise']}, "
+        f"campaign: law {law}, seed {s['seed']}{off}, {feasible}",
+        f"landed {s['landed']}/{s['feasible']}{' certified feasible' if s['reference'] else ''}"
+        f" = {rate_text}; precise {s['precise']}, "
         f"crashed {s['crashed']}, cone violated {s['cone_violated']}, "
         f"box violated {s['box_violated']}",
         f"{'':<26}{'p50':>10}{'p95':>10}{'p99':>10}{'max':>10}",
@@ -661,9 +803,11 @@ def write_campaign_figures(records: Sequence[Record], out_dir: Path, law: str) -
     out_dir.mkdir(parents=True, exist_ok=True)
     population = [r for r in records if r["feasible"] is not False]
     paths: list[Path] = []
+    certified = any(r["reference_status"] is not None for r in records)
+    kind = "certified-feasible draws" if certified else "draws"
 
     def save(fig: Any, name: str, title: str) -> None:
-        fig.suptitle(f"{title}: law {law}, {len(population)} feasible draws")
+        fig.suptitle(f"{title}: law {law}, {len(population)} {kind}")
         fig.tight_layout()
         path = out_dir / f"campaign_{law}_{name}.png"
         fig.savefig(path, dpi=110)
@@ -709,7 +853,8 @@ def write_campaign_figures(records: Sequence[Record], out_dir: Path, law: str) -
     groups = (
         ("landed", "tab:green", "o", [r for r in population if r["landed"]]),
         ("not landed", "tab:red", "o", [r for r in population if not r["landed"]]),
-        ("infeasible", "0.6", "x", [r for r in records if r["feasible"] is False]),
+        ("infeasible", "0.6", "x", infeasible_draws(records)),
+        ("not certified", "tab:orange", "+", uncertified_draws(records)),
     )
     for label, colour, marker, group in groups:
         if group:
@@ -727,14 +872,14 @@ def write_campaign_figures(records: Sequence[Record], out_dir: Path, law: str) -
     return paths
 
 
-def _json_safe(value: Any) -> Any:
+def json_safe(value: Any) -> Any:
     """NaN and infinities become null, so the output is strict JSON."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     return value
 
 
@@ -749,6 +894,8 @@ def run(config: CampaignConfig) -> int:
     records = done.records
     summary = summarise(records)
     summary.update(
+        law_params=dict(config.law_params),
+        disturbance=config.disturbance,
         wall_s=wall,
         workers=done.workers,
         flights="sitl" if config.sitl else ("batched" if config.batched else "one by one"),
@@ -763,10 +910,11 @@ def run(config: CampaignConfig) -> int:
     if config.json_path is not None:
         document = {
             "summary": summary,
-            "dispersion": asdict(config.dispersion),
+            "dispersion": asdict(dispersion_of(config, scenario)),
+            "truth": None if scenario.truth is None else asdict(scenario.truth),
             "records": records,
         }
-        write_json(_json_safe(document), config.json_path)
+        write_json(json_safe(document), config.json_path)
     if config.plots_dir is not None:
         write_campaign_figures(records, config.plots_dir, config.law)
     sitl = done.sitl

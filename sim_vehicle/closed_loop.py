@@ -13,7 +13,7 @@ from service.guidance.problem import GuidanceProblem, Observation
 from sim_vehicle.announcement import announcement_of
 from sim_vehicle.lander import Lander
 from sim_vehicle.outcome import Outcome, Trajectory
-from sim_vehicle.scenario import Disturbance, InitialState, Mission, Vehicle
+from sim_vehicle.scenario import Disturbance, InitialState, Mission, Truth, Vehicle
 from sim_vehicle.telemetry import NavSample
 
 
@@ -46,10 +46,12 @@ def fly(
     disturbance: Disturbance,
     initial: InitialState,
     rng: np.random.Generator,
+    truth: Truth | None = None,
 ) -> EpisodeResult:
-    """Fly one descent from ``initial`` to tf (or ground contact) and score it."""
+    """Fly one descent from ``initial`` to tf (or ground contact) and score it. The law is
+    told ``vehicle``; the lander flies ``truth`` on top of it (None: ``vehicle`` itself)."""
     problem = guidance_problem(vehicle, mission)
-    lander = Lander(vehicle, mission, disturbance, initial, rng)
+    lander = Lander(vehicle, mission, disturbance, initial, rng, truth)
     start = time.perf_counter()
     obs = observation_of(lander.report())
     law_state = law.reset(problem, obs)

@@ -1,8 +1,9 @@
 """Monte Carlo dispersions: a spread of initial states, vehicles and disturbances to fly.
 
-A :class:`Dispersion` says how far each quantity may stray; :func:`draw` turns one random
-stream into one :class:`Draw` (its own vehicle, disturbance and initial state; the mission is
-the base scenario's, unchanged). Every quantity is uniform over its range.
+A :class:`Dispersion` (defined with the scenario, whose ``[dispersion]`` table it is) says how
+far each quantity may stray; :func:`envelope` is a scenario's own, and :func:`draw` turns one
+random stream into one :class:`Draw` (its own vehicle, disturbance and initial state; the
+mission is the base scenario's, unchanged). Every quantity is uniform over its range.
 
 Absolute ranges (``*_range``) are [low, high] in the named unit. Relative spreads
 (``*_fraction``) scale the base scenario's value by 1 + U[-f, f]:
@@ -14,26 +15,37 @@ Absolute ranges (``*_range``) are [low, high] in the named unit. Relative spread
 The disturbance amplitude and noise sigma are drawn over absolute ranges; its frequency is the
 base scenario's.
 
-What the guidance is told: the dispersed vehicle announces its own true mass, exhaust velocity
-and thrust limits through the normal announcement (``guidance_problem(vehicle, mission)``), as
-a real vehicle reports its measured state. A campaign therefore measures robustness to the
-spread of initial conditions, vehicles and disturbances, not to a mismatch between announced
-and true parameters.
+What the guidance is told: the dispersed vehicle announces its own mass, exhaust velocity and
+thrust limits through the normal announcement (``guidance_problem(vehicle, mission)``), as a
+real vehicle reports its measured state. Without ``[truth]`` a campaign therefore measures
+robustness to the spread of initial conditions, vehicles and disturbances alone. A mismatch
+between announced and true parameters is the scenario's ``[truth]``
+(:class:`~sim_vehicle.scenario.Truth`), applied on top of each draw for the plant alone: every
+vehicle field it gives replaces the draw's value (absolute), and its thrust scale, lag and bias
+are flown as given; the draw's announcement and its record's parameters stay the dispersed
+vehicle's.
 
 Pure core: no I/O, no clock, no logging; all randomness comes from the Generator passed in.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
 from pdg_errors import ConfigError
-from sim_vehicle.scenario import Disturbance, InitialState, Scenario, Vehicle
+from sim_vehicle.scenario import Dispersion, Disturbance, InitialState, Range, Scenario, Vehicle
 
-Range = tuple[float, float]
+__all__ = [
+    "Dispersion",
+    "Draw",
+    "Range",
+    "dispersion_rng",
+    "draw",
+    "envelope",
+    "flight_rng",
+]
 
 _DRAW_ORDER = (
     "rx0_range_m",
@@ -49,44 +61,6 @@ _DRAW_ORDER = (
 )
 """One uniform variate per entry, taken from the stream in this order (a fixed count per draw,
 so a zero-width range never shifts the variates of the others)."""
-
-
-@dataclass(frozen=True)
-class Dispersion:
-    """How far each quantity strays. Defaults cover the paper's IC envelope and beyond it.
-
-    The paper's ICs span rx0 in [-2000, 2000] m, rz0 in [1500, 1900] m, vx0 in [0, 190] m/s
-    with vz0 = -75 m/s (Sec. 4); the defaults widen each of these.
-    """
-
-    rx0_range_m: Range = (-2200.0, 2200.0)
-    rz0_range_m: Range = (1400.0, 2000.0)
-    vx0_range_m_s: Range = (-20.0, 200.0)
-    vz0_range_m_s: Range = (-90.0, -60.0)
-    wet_mass_fraction: float = 0.02
-    isp_fraction: float = 0.05
-    fx_max_fraction: float = 0.05
-    fz_max_fraction: float = 0.05
-    amplitude_range_m_s2: Range = (0.0, 0.75)
-    sigma_range_m_s2: Range = (0.0, 0.15)
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name.endswith("_fraction"):
-                if not (math.isfinite(value) and 0.0 <= value < 1.0):
-                    raise ConfigError(f"dispersion.{f.name}", f"must lie in [0, 1), got {value!r}")
-                continue
-            low, high = value
-            if not (math.isfinite(low) and math.isfinite(high) and low <= high):
-                raise ConfigError(
-                    f"dispersion.{f.name}", f"needs finite low <= high, got {value!r}"
-                )
-        for name in ("amplitude_range_m_s2", "sigma_range_m_s2"):
-            if getattr(self, name)[0] < 0.0:
-                raise ConfigError(f"dispersion.{name}", "must not go below 0")
-        if self.rz0_range_m[0] <= 0.0:
-            raise ConfigError("dispersion.rz0_range_m", "must lie above the ground (> 0)")
 
 
 @dataclass(frozen=True)
@@ -111,6 +85,26 @@ class Draw:
             "amplitude_m_s2": self.disturbance.amplitude_m_s2,
             "sigma_m_s2": self.disturbance.sigma_m_s2,
         }
+
+
+def envelope(scenario: Scenario) -> Dispersion:
+    """The campaign envelope of a scenario's family: its ``[dispersion]`` table, or else the
+    bounding box of its initial states (each axis [min, max] over every case) with the
+    default vehicle and disturbance spreads of :class:`Dispersion`."""
+    if scenario.dispersion is not None:
+        return scenario.dispersion
+    states = [s for case in scenario.cases for s in case.initial_states]
+
+    def box(name: str) -> Range:
+        values = [getattr(s, name) for s in states]
+        return (min(values), max(values))
+
+    return Dispersion(
+        rx0_range_m=box("rx_m"),
+        rz0_range_m=box("rz_m"),
+        vx0_range_m_s=box("vx_m_s"),
+        vz0_range_m_s=box("vz_m_s"),
+    )
 
 
 def draw(spec: Dispersion, base: Scenario, rng: np.random.Generator) -> Draw:

@@ -1,9 +1,11 @@
-"""``pdg reference``: the fuel-optimal reference per initial condition, and its open-loop check.
+"""``pdg reference``: the fuel-optimal reference per initial condition, certified.
 
 For each IC the convexified SOCP (:mod:`service.guidance.fuel_optimal`) is solved with the
 disturbance off. Its thrust is then held per control sample and flown open loop through the
-truth dynamics (RK4, disturbance off) to check that it lands: the miss measures what the
-discretisation leaves out. An infeasible IC is a record with its status, not an error.
+truth dynamics (RK4, disturbance off), and the solution is certified
+(:mod:`sim_vehicle.certification`): it counts as optimal only if the relaxation is lossless and
+that flight lands. An infeasible or uncertified IC is a record with its status, not an error,
+and it has no reference fuel: fuel ratios use certified references only.
 
 A campaign's draws take their reference from :func:`solve_draw_reference` (a coarse grid,
 checked at twice as many nodes, refined only where needed), on compiled problems kept once per
@@ -29,6 +31,13 @@ from service.guidance.fuel_optimal import (
     solve_fuel_optimal,
 )
 from service.guidance.problem import Array
+from sim_vehicle.certification import (
+    LOSSLESS_TOLERANCE,
+    NOT_LANDED,
+    NOT_LOSSLESS,
+    Certificate,
+    certify,
+)
 from sim_vehicle.closed_loop import guidance_problem
 from sim_vehicle.disturbance import DisturbanceSample
 from sim_vehicle.dynamics import TruthState, propagate
@@ -63,15 +72,50 @@ def shared_socp(nodes: int) -> FuelOptimalSocp:
     return socp
 
 
+@dataclass(frozen=True)
+class CertifiedReference:
+    """A reference solve and its certificate."""
+
+    result: FuelOptimalResult
+    certificate: Certificate
+
+    @property
+    def status(self) -> str:
+        return self.certificate.status
+
+    @property
+    def certified(self) -> bool:
+        return self.certificate.certified
+
+    @property
+    def nodes(self) -> int:
+        return self.result.nodes
+
+    @property
+    def fuel_kg(self) -> float:
+        """The optimal fuel if certified, else NaN (an uncertified fuel is fictitious)."""
+        return self.result.fuel_kg if self.certified else math.nan
+
+
+def certify_reference(
+    result: FuelOptimalResult, scenario: Scenario, initial: InitialState
+) -> CertifiedReference:
+    """Fly ``result`` open loop from ``initial`` (when solved) and certify it."""
+    flight = resimulate(result, scenario, initial) if result.solved else None
+    return CertifiedReference(result, certify(result, scenario.vehicle, flight))
+
+
 def solve_draw_reference(
     scenario: Scenario, initial: InitialState, nodes: int, refine_nodes: int
-) -> FuelOptimalResult:
-    """The fuel-optimal reference of one draw, fine only where a coarse grid is not enough.
+) -> CertifiedReference:
+    """The certified fuel-optimal reference of one draw, fine only where a coarse grid is not
+    enough.
 
     Solve at ``nodes`` and ``2 nodes``; when both are solved and agree on the fuel to
-    :data:`REFINE_TOLERANCE`, return the finer. Otherwise (either unsolved, or they disagree:
-    a draw near the edge of feasibility) solve at ``refine_nodes`` and return that, so an
-    infeasible verdict always comes from the fine grid.
+    :data:`REFINE_TOLERANCE` and the finer is certified, return it. Otherwise (either unsolved,
+    they disagree, or the finer is not certified: a draw near the edge of feasibility) solve at
+    ``refine_nodes`` and return that, so an infeasible or uncertified verdict always comes from
+    the fine grid.
     """
 
     def solve(n: int) -> FuelOptimalResult:
@@ -83,18 +127,22 @@ def solve_draw_reference(
         if check.solved and abs(coarse.fuel_kg - check.fuel_kg) <= REFINE_TOLERANCE * abs(
             check.fuel_kg
         ):
-            return check
-    return solve(refine_nodes)
+            checked = certify_reference(check, scenario, initial)
+            if checked.certified:
+                return checked
+    return certify_reference(solve(refine_nodes), scenario, initial)
 
 
 def draw_reference_settings(nodes: int, refine_nodes: int) -> dict[str, Any]:
-    """Every setting :func:`solve_draw_reference` solves under (a reference cache's key)."""
+    """Every setting :func:`solve_draw_reference` solves and certifies under (a reference
+    cache's key)."""
     return {
         "nodes": nodes,
         "check_nodes": 2 * nodes,
         "refine_nodes": refine_nodes,
         "refine_tolerance": REFINE_TOLERANCE,
         "iterations": DEFAULT_ITERATIONS,
+        "lossless_tolerance": LOSSLESS_TOLERANCE,
     }
 
 
@@ -133,16 +181,26 @@ def solve_reference(
     )
 
 
-def reference_fuels(
+def reference_certificates(
     scenario: Scenario, pairs: Iterable[tuple[int, int]]
-) -> dict[tuple[int, int], float]:
-    """Fuel-optimal fuel per (case, ic) of ``pairs``; NaN where the reference finds none."""
+) -> dict[tuple[int, int], CertifiedReference]:
+    """The certified reference (one node per control sample) per (case, ic) of ``pairs``."""
     out = {}
     for case_id, ic in pairs:
         if (case_id, ic) not in out:
-            result = solve_reference(scenario, scenario.case(case_id).initial_states[ic])
-            out[(case_id, ic)] = result.fuel_kg if result.solved else float("nan")
+            initial = scenario.case(case_id).initial_states[ic]
+            out[(case_id, ic)] = certify_reference(
+                solve_reference(scenario, initial), scenario, initial
+            )
     return out
+
+
+def reference_fuels(
+    scenario: Scenario, pairs: Iterable[tuple[int, int]]
+) -> dict[tuple[int, int], float]:
+    """Certified fuel-optimal fuel per (case, ic) of ``pairs``; NaN where the reference finds
+    none or is not certified."""
+    return {key: ref.fuel_kg for key, ref in reference_certificates(scenario, pairs).items()}
 
 
 def fuel_ratio(fuel_kg: float, reference_fuel_kg: float | None) -> float | None:
@@ -153,8 +211,8 @@ def fuel_ratio(fuel_kg: float, reference_fuel_kg: float | None) -> float | None:
 
 
 def add_fuel_ratios(records: Iterable[Record], fuels: dict[tuple[int, int], float]) -> None:
-    """Set ``reference_fuel_kg`` and ``fuel_ratio`` (NaN without an optimum) on each record
-    that has a ``fuel_kg``, from ``fuels`` keyed by (case, ic)."""
+    """Set ``reference_fuel_kg`` and ``fuel_ratio`` (NaN without a certified optimum) on each
+    record that has a ``fuel_kg``, from ``fuels`` keyed by (case, ic)."""
     for r in records:
         if "fuel_kg" not in r:
             continue
@@ -210,73 +268,84 @@ def make_reference_record(
     case_id: int,
     ic_index: int,
     initial: InitialState,
-    result: FuelOptimalResult,
-    check: Outcome | None,
+    reference: CertifiedReference,
     wall_s: float,
 ) -> Record:
-    """One JSON-safe record per IC (NaN becomes null)."""
-    record: dict[str, Any] = {
+    """One JSON-safe record per IC (NaN becomes null). ``status`` is the certified status
+    (:mod:`sim_vehicle.certification`) and ``fuel_kg`` the certified fuel; ``solver_status``
+    and ``solver_fuel_kg`` are what the solver returned; ``resim_*`` score the open-loop
+    flight of the reference's thrust."""
+    result, cert = reference.result, reference.certificate
+    return {
         "case": case_id,
         "ic": ic_index,
         "rx0_m": initial.rx_m,
         "rz0_m": initial.rz_m,
         "vx0_m_s": initial.vx_m_s,
         "vz0_m_s": initial.vz_m_s,
-        "status": result.status,
-        "fuel_kg": _finite(result.fuel_kg),
+        "status": cert.status,
+        "certified": cert.certified,
+        "solver_status": cert.solver_status,
+        "fuel_kg": _finite(reference.fuel_kg),
+        "solver_fuel_kg": _finite(result.fuel_kg),
         "lower_bound_kg": _finite(result.lower_bound_kg),
         "solve_s": result.solve_s,
         "wall_s": wall_s,
         "nodes": result.nodes,
         "iterations": result.iterations,
         "fuel_history_kg": [float(f) for f in result.fuel_history_kg],
-        "slack_max_m_s2": _finite(result.slack_max_m_s2),
-        "resim_landed": None,
-        "resim_miss_m": None,
-        "resim_speed_m_s": None,
-        "resim_min_cone_margin_m": None,
+        "slack_max_m_s2": _finite(cert.slack_max_m_s2),
+        "slack_tolerance_m_s2": cert.slack_tolerance_m_s2,
+        "resim_landed": cert.open_loop_landed,
+        "resim_miss_m": _finite(cert.open_loop_miss_m),
+        "resim_speed_m_s": _finite(cert.open_loop_speed_m_s),
+        "resim_min_cone_margin_m": _finite(cert.open_loop_min_cone_margin_m),
     }
-    if check is not None:
-        record.update(
-            resim_landed=check.landed,
-            resim_miss_m=check.miss_m,
-            resim_speed_m_s=check.touchdown_speed_m_s,
-            resim_min_cone_margin_m=check.min_glide_slope_margin_m,
-        )
-    return record
 
 
 def _cell(value: Any, fmt: str) -> str:
-    return "-" if value is None else format(value, fmt)
+    """``value`` in ``fmt``; None as "-" right-aligned to the same width."""
+    return format("-", f">{fmt.split('.')[0]}") if value is None else format(value, fmt)
 
 
 def format_reference_table(case_id: int, name: str, records: Sequence[Record]) -> str:
+    """One row per IC: certified status, fuel, lower bound, slack and the open-loop flight."""
     head = (
-        f"{'ic':>3} {'rx0':>7} {'rz0':>7} {'vx0':>6} {'status':>10} {'fuel_kg':>9} "
-        f"{'lb_kg':>9} {'solve_s':>8} {'resim_miss_m':>12} {'resim_|v|':>9} {'cone_min_m':>10}"
+        f"{'ic':>3} {'rx0':>7} {'rz0':>7} {'vx0':>6} {'status':>12} {'fuel_kg':>9} "
+        f"{'lb_kg':>9} {'solve_s':>8} {'slack':>9} {'resim_miss_m':>12} {'resim_|v|':>9} "
+        f"{'cone_min_m':>10}"
     )
     lines = [f"case {case_id}: {name}  (fuel-optimal reference, {records[0]['nodes']} nodes)", head]
     for r in records:
         lines.append(
             f"{r['ic']:>3} {r['rx0_m']:>7.0f} {r['rz0_m']:>7.0f} {r['vx0_m_s']:>6.0f} "
-            f"{r['status'][:10]:>10} {_cell(r['fuel_kg'], '9.1f')} "
+            f"{r['status'][:12]:>12} {_cell(r['fuel_kg'], '9.1f')} "
             f"{_cell(r['lower_bound_kg'], '9.1f')} {r['solve_s']:>8.3f} "
+            f"{_cell(r['slack_max_m_s2'], '9.1e')} "
             f"{_cell(r['resim_miss_m'], '12.4f')} {_cell(r['resim_speed_m_s'], '9.4f')} "
             f"{_cell(r['resim_min_cone_margin_m'], '10.2f')}"
         )
-    fuels = [r["fuel_kg"] for r in records if r["fuel_kg"] is not None]
-    solved = len(fuels)
+    solved = sum(r["solver_fuel_kg"] is not None for r in records)
+    fuels = [r["fuel_kg"] for r in records if r["certified"]]
     span = f"{min(fuels):.1f}-{max(fuels):.1f} kg" if fuels else "-"
-    misses = [r["resim_miss_m"] for r in records if r["resim_miss_m"] is not None]
+    not_lossless = sum(r["status"] == NOT_LOSSLESS for r in records)
+    not_landed = sum(r["status"] == NOT_LANDED for r in records)
+    misses = [r["resim_miss_m"] for r in records if r["certified"]]
     worst = f"{max(misses):.4f} m" if misses else "-"
-    lines.append(f"solved {solved}/{len(records)}, fuel {span}, max open-loop miss {worst}")
+    lines.append(
+        f"solved {solved}/{len(records)}, certified {len(fuels)}/{len(records)} "
+        f"({not_lossless} not lossless, {not_landed} not landed open loop; slack tolerance "
+        f"{records[0]['slack_tolerance_m_s2']:.1e} m/s^2), certified fuel {span}, "
+        f"max certified open-loop miss {worst}"
+    )
     return "\n".join(lines)
 
 
 def run_reference(
     config: ReferenceConfig, scenario: Scenario, progress: TextIO | None = None
 ) -> list[tuple[int, str, list[Record]]]:
-    """Solve every IC of the selected cases; returns (case id, case name, records) per case."""
+    """Solve and certify every IC of the selected cases; returns (case id, case name, records)
+    per case."""
     nodes = scenario.mission.steps if config.nodes is None else config.nodes
     socp = FuelOptimalSocp(nodes)
     ids = config.cases or tuple(c.id for c in scenario.cases)
@@ -297,8 +366,8 @@ def run_reference(
                 socp=socp,
             )
             wall = time.perf_counter() - start
-            check = resimulate(result, scenario, ic) if result.solved else None
-            records.append(make_reference_record(case_id, i, ic, result, check, wall))
+            reference = certify_reference(result, scenario, ic)
+            records.append(make_reference_record(case_id, i, ic, reference, wall))
             bar.update()
         out.append((case_id, case.name, records))
     bar.close()

@@ -1,12 +1,14 @@
 """A content-addressed on-disk cache of campaign references, one small JSON file per entry.
 
-An entry is what a campaign record keeps of a draw's fuel-optimal reference (status, fuel,
-node count, and the wall seconds its solve took), under the SHA-256 of everything the solve
-depends on: the vehicle, the mission and the initial state (their exact float values), the
-node counts and refinement tolerance, the linearisation count, the source of the solver module
-(:mod:`service.guidance.fuel_optimal`) and of the campaign's refinement rule, and the versions
-of cvxpy and Clarabel. Any change to one of these is a different key, so a stale entry is
-never read; a record built from an entry is identical to one built from a fresh solve.
+An entry is what a campaign record keeps of a draw's certified fuel-optimal reference (its
+certified and solver statuses, fuel, node count, slack, open-loop miss, speed and cone margin,
+and the wall seconds its solve took), under the SHA-256 of everything the solve and its
+certification depend on: the vehicle, the mission and the initial state (their exact float
+values), the node counts, refinement and lossless tolerances, the linearisation count, the
+source of the solver module (:mod:`service.guidance.fuel_optimal`) and of the modules that
+refine, fly and certify it, and the versions of cvxpy and Clarabel. Any change to one of these
+is a different key, so a stale entry is never read; a record built from an entry is identical
+to one built from a fresh solve.
 
 Entries are written atomically (a temporary file renamed into place), so concurrent campaigns
 sharing a folder at worst solve the same draw twice. A file that does not parse is treated as
@@ -29,8 +31,8 @@ from typing import Any
 from service.guidance import fuel_optimal
 from sim_vehicle.scenario import InitialState, Mission, Vehicle
 
-FORMAT = 1
-"""Bumped when an entry's layout or meaning changes."""
+FORMAT = 2
+"""Bumped when an entry's layout or meaning changes (2: certified status, slack, open loop)."""
 
 
 def default_cache_dir() -> Path:
@@ -39,30 +41,53 @@ def default_cache_dir() -> Path:
     return Path(base) / "pdg" / "references"
 
 
+_FLOATS = (
+    "fuel_kg",
+    "slack_max_m_s2",
+    "open_loop_miss_m",
+    "open_loop_speed_m_s",
+    "open_loop_min_cone_margin_m",
+)
+"""The entry's float fields: NaN (unsolved) is stored as null."""
+
+
 @dataclass(frozen=True)
 class CachedReference:
-    """What a campaign record keeps of one reference solve."""
+    """What a campaign record keeps of one certified reference solve (NaN when unsolved)."""
 
     status: str
+    """Certified status (:mod:`sim_vehicle.certification`): the solver's when certified,
+    ``not_lossless`` or ``not_landed`` when not, the solver's when unsolved."""
     fuel_kg: float
-    """NaN when unsolved."""
+    """The solver's fuel; used only when certified."""
     nodes: int
     wall_s: float
     """Wall seconds the solve took when it was made (perhaps in an earlier run)."""
+    solver_status: str
+    slack_max_m_s2: float
+    open_loop_miss_m: float
+    open_loop_speed_m_s: float
+    open_loop_min_cone_margin_m: float
+
+    @property
+    def certified(self) -> bool:
+        return self.status in fuel_optimal.SOLVED
 
     def to_json(self) -> dict[str, Any]:
         data = asdict(self)
-        data["fuel_kg"] = None if not math.isfinite(self.fuel_kg) else self.fuel_kg
+        for name in _FLOATS:
+            data[name] = None if not math.isfinite(data[name]) else data[name]
         return data
 
     @staticmethod
     def from_json(data: dict[str, Any]) -> CachedReference:
-        fuel = data["fuel_kg"]
+        floats = {name: math.nan if data[name] is None else float(data[name]) for name in _FLOATS}
         return CachedReference(
             status=str(data["status"]),
-            fuel_kg=math.nan if fuel is None else float(fuel),
             nodes=int(data["nodes"]),
             wall_s=float(data["wall_s"]),
+            solver_status=str(data["solver_status"]),
+            **floats,
         )
 
 

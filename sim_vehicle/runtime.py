@@ -12,6 +12,9 @@ one thread can fly a whole fleet (:mod:`sim_vehicle.fleet`); ``run`` is the loop
 fleet can also take over the physics (:meth:`VehicleRuntime.defer_steps`): the runtime then
 hands each sample it would fly to the fleet's batch, and the fleet flies the whole batch at once
 (:func:`sim_vehicle.lander.step_many`) before each runtime carries on (:meth:`complete_step`).
+
+The vehicle announces its scenario's ``[vehicle]`` and its onboard laws are told the same;
+its lander flies the scenario's ``[truth]`` on top of it where one is given.
 """
 
 from __future__ import annotations
@@ -47,7 +50,6 @@ from protocol.rate_limit import RateLimitedCounts
 from service.announcement import problem_of
 from service.guidance.problem import Observation
 from sim_vehicle.announcement import announcement_of
-from sim_vehicle.dynamics import clip_to_box
 from sim_vehicle.failsafe import FailsafeConfig, Mode, select_mode
 from sim_vehicle.ground import GroundSample
 from sim_vehicle.ground_view import FAILSAFE_MODES, FlightMode
@@ -191,7 +193,9 @@ class VehicleRuntime:
         self._ground = ground
         self.config, self.scenario, self.link = config, scenario, link
         self._after_sample = after_sample
-        self.lander = Lander(scenario.vehicle, scenario.mission, scenario.disturbance, initial, rng)
+        self.lander = Lander(
+            scenario.vehicle, scenario.mission, scenario.disturbance, initial, rng, scenario.truth
+        )
         self.announcement = announcement_of(scenario.vehicle, scenario.mission)
         self._fallback = config.failsafe.fallback.law()
         self._fallback_state: Any = None
@@ -579,7 +583,7 @@ class VehicleRuntime:
         self._ground.set_mode(FAILSAFE_MODES[self._mode.value])
         rows = np.atleast_2d(received_command(force))  # as the lander flies it
         commanded = rows.mean(axis=0)
-        applied = clip_to_box(rows, self.scenario.vehicle).mean(axis=0)
+        applied = self.lander.applied_n(rows)
         self._flown = (
             (float(commanded[0]), float(commanded[1])),
             (float(applied[0]), float(applied[1])),

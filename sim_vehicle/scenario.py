@@ -1,5 +1,11 @@
 """Scenario data: vehicle, mission, disturbance and initial conditions, loaded from TOML.
 
+Two optional tables go beyond what the vehicle announces. ``[truth]`` (:class:`Truth`) is the
+plant the lander really flies while its announcement and the guidance see ``[vehicle]``: a
+thrust scale and engine lag, a constant unmodelled acceleration, and true values of any
+``[vehicle]`` field. ``[dispersion]`` (:class:`Dispersion`) is the family's envelope of initial
+states and spreads that ``pdg campaign`` draws from (:mod:`sim_vehicle.dispersion`).
+
 Every field is validated at load time; a bad file raises :class:`pdg_errors.ConfigError`
 naming the offending field (for example ``vehicle.isp_s``). Every number is bounded, so that
 what the dynamics and the laws derive from them (squares of thrust over mass, step counts, the
@@ -21,7 +27,7 @@ import itertools
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -104,6 +110,94 @@ class Disturbance:
         return Disturbance(0.0, self.frequency_rad_s, 0.0)
 
 
+VEHICLE_FIELDS = ("wet_mass_kg", "propellant_kg", "isp_s", "fx_max_n", "fz_max_n")
+"""The fields of :class:`Vehicle`, each of which ``[truth]`` may give a true value."""
+
+
+@dataclass(frozen=True)
+class Truth:
+    """What the plant flies, unknown to the announcement and the law (``[truth]``).
+
+    The engine delivers ``thrust_scale`` times the commanded thrust on both axes, clipped to
+    the plant's thrust box, and follows that target through a first-order lag of time constant
+    ``thrust_lag_s`` (0: at once); mass flow follows the delivered thrust. ``bias_x_m_s2`` and
+    ``bias_z_m_s2`` are a constant acceleration added to the disturbance. Each ``[vehicle]``
+    field given here (None: not given) is the plant's true value, absolute: it replaces the
+    announced one in the dynamics alone (:meth:`plant_vehicle`)."""
+
+    thrust_scale: float = 1.0
+    thrust_lag_s: float = 0.0
+    bias_x_m_s2: float = 0.0
+    bias_z_m_s2: float = 0.0
+    wet_mass_kg: float | None = None
+    propellant_kg: float | None = None
+    isp_s: float | None = None
+    fx_max_n: float | None = None
+    fz_max_n: float | None = None
+
+    def plant_vehicle(self, announced: Vehicle) -> Vehicle:
+        """``announced`` with each vehicle field given here replaced by its true value (a
+        dispersed draw's vehicle as well as the scenario's); a plant left without dry mass is a
+        :class:`ConfigError` naming the field that emptied it."""
+        given = {name: getattr(self, name) for name in VEHICLE_FIELDS}
+        overrides = {name: value for name, value in given.items() if value is not None}
+        if not overrides:
+            return announced
+        plant = replace(announced, **overrides)
+        if plant.propellant_kg >= plant.wet_mass_kg:
+            name = "propellant_kg" if self.propellant_kg is not None else "wet_mass_kg"
+            raise ConfigError(
+                f"truth.{name}",
+                f"leaves the plant no dry mass: propellant {plant.propellant_kg!r} kg of a "
+                f"wet mass of {plant.wet_mass_kg!r} kg",
+            )
+        return plant
+
+
+Range = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Dispersion:
+    """How far each quantity of a campaign's draws strays (``[dispersion]``,
+    :mod:`sim_vehicle.dispersion`). Defaults cover the paper's IC envelope and beyond it.
+
+    The paper's ICs span rx0 in [-2000, 2000] m, rz0 in [1500, 1900] m, vx0 in [0, 190] m/s
+    with vz0 = -75 m/s (Sec. 4); the defaults widen each of these. ``*_range`` fields are
+    [low, high] in the named unit; ``*_fraction`` fields scale the base scenario's value by
+    1 + U[-f, f].
+    """
+
+    rx0_range_m: Range = (-2200.0, 2200.0)
+    rz0_range_m: Range = (1400.0, 2000.0)
+    vx0_range_m_s: Range = (-20.0, 200.0)
+    vz0_range_m_s: Range = (-90.0, -60.0)
+    wet_mass_fraction: float = 0.02
+    isp_fraction: float = 0.05
+    fx_max_fraction: float = 0.05
+    fz_max_fraction: float = 0.05
+    amplitude_range_m_s2: Range = (0.0, 0.75)
+    sigma_range_m_s2: Range = (0.0, 0.15)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name.endswith("_fraction"):
+                if not (math.isfinite(value) and 0.0 <= value < 1.0):
+                    raise ConfigError(f"dispersion.{f.name}", f"must lie in [0, 1), got {value!r}")
+                continue
+            low, high = value
+            if not (math.isfinite(low) and math.isfinite(high) and low <= high):
+                raise ConfigError(
+                    f"dispersion.{f.name}", f"needs finite low <= high, got {value!r}"
+                )
+        for name in ("amplitude_range_m_s2", "sigma_range_m_s2"):
+            if getattr(self, name)[0] < 0.0:
+                raise ConfigError(f"dispersion.{name}", "must not go below 0")
+        if self.rz0_range_m[0] <= 0.0:
+            raise ConfigError("dispersion.rz0_range_m", "must lie above the ground (> 0)")
+
+
 @dataclass(frozen=True)
 class InitialState:
     rx_m: float
@@ -127,6 +221,16 @@ class Scenario:
     cases: tuple[Case, ...]
     site: LandingSite = field(default_factory=LandingSite)
     """Where ground stations place the landing site (``[site]``, :mod:`sim_vehicle.site`)."""
+    truth: Truth | None = None
+    """The plant the lander flies (``[truth]``); None: the announced vehicle, exactly."""
+    dispersion: Dispersion | None = None
+    """The family's campaign envelope (``[dispersion]``); None: derived from the initial states
+    (:func:`sim_vehicle.dispersion.envelope`)."""
+
+    @property
+    def plant_vehicle(self) -> Vehicle:
+        """The vehicle the plant flies: ``[vehicle]`` with ``[truth]``'s true values."""
+        return self.vehicle if self.truth is None else self.truth.plant_vehicle(self.vehicle)
 
     def case(self, case_id: int) -> Case:
         for c in self.cases:
@@ -228,6 +332,39 @@ def _validate_site(site: LandingSite) -> None:
     _positive("site.planet_radius_m", site.planet_radius_m)
 
 
+def _truth(table: Any, vehicle: Vehicle) -> Truth:
+    """``[truth]``, checked field by field and against the announced ``vehicle``."""
+    truth: Truth = _build(Truth, table, "truth")
+    _positive("truth.thrust_scale", truth.thrust_scale)
+    if truth.thrust_lag_s < 0:
+        raise ConfigError("truth.thrust_lag_s", f"must be >= 0, got {truth.thrust_lag_s!r}")
+    for name in VEHICLE_FIELDS:
+        value = getattr(truth, name)
+        if value is not None:
+            _positive(f"truth.{name}", value)
+    truth.plant_vehicle(vehicle)
+    return truth
+
+
+def _dispersion(table: Any) -> Dispersion:
+    """``[dispersion]``: each ``*_range`` a [low, high] pair, each ``*_fraction`` a number."""
+    if not isinstance(table, Mapping):
+        raise ConfigError("dispersion", f"must be a table, got {type(table).__name__}")
+    known = [f.name for f in fields(Dispersion)]
+    values: dict[str, Any] = {}
+    for key, raw in table.items():
+        path = f"dispersion.{key}"
+        if key not in known:
+            raise ConfigError(path, f"unknown field; expected one of {sorted(known)}")
+        if key.endswith("_fraction"):
+            values[key] = _value(raw, path)
+            continue
+        if not isinstance(raw, list) or len(raw) != 2:
+            raise ConfigError(path, f"must be a [low, high] pair, got {raw!r}")
+        values[key] = (_value(raw[0], f"{path}[0]"), _value(raw[1], f"{path}[1]"))
+    return Dispersion(**values)
+
+
 def _axis_values(spec: Any, path: str) -> list[float]:
     """A grid axis: a number, a list of numbers, or an inclusive {start, stop, step} range."""
     if isinstance(spec, Mapping):
@@ -291,12 +428,15 @@ def _initial_states(table: Mapping[str, Any], path: str, before: int) -> tuple[I
     return tuple(states)
 
 
+_SECTIONS = ("vehicle", "mission", "disturbance", "site", "truth", "dispersion", "cases")
+
+
 def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenario:
     """Validate a parsed TOML document and build a :class:`Scenario`."""
     try:
         for key in data:
-            if key not in ("vehicle", "mission", "disturbance", "site", "cases"):
-                raise ConfigError(key, "unknown section")
+            if key not in _SECTIONS:
+                raise ConfigError(key, f"unknown section; expected one of {list(_SECTIONS)}")
         for key in ("vehicle", "mission", "cases"):
             if key not in data:
                 raise ConfigError(key, "missing section")
@@ -306,6 +446,8 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
         _validate(vehicle, mission, disturbance)
         site = _build(LandingSite, data.get("site", {}), "site")
         _validate_site(site)
+        truth = _truth(data["truth"], vehicle) if "truth" in data else None
+        dispersion = _dispersion(data["dispersion"]) if "dispersion" in data else None
         raw_cases = data["cases"]
         if not isinstance(raw_cases, list) or not raw_cases:
             raise ConfigError("cases", "must be a non-empty array of tables [[cases]]")
@@ -339,7 +481,7 @@ def parse_scenario(data: Mapping[str, Any], source: str | None = None) -> Scenar
         if source and err.source is None:
             raise ConfigError(err.field, err.message, source) from None
         raise
-    return Scenario(vehicle, mission, disturbance, tuple(cases), site)
+    return Scenario(vehicle, mission, disturbance, tuple(cases), site, truth, dispersion)
 
 
 def load_scenario(path: str | Path | None = None) -> Scenario:

@@ -1,4 +1,8 @@
-"""``pdg simulate``: the closed loop in-process over a scenario's cases, no network."""
+"""``pdg simulate``: the closed loop in-process over a scenario's cases, no network.
+
+The law is told the scenario's ``[vehicle]``; the landers fly its ``[truth]`` when it has one
+(``--no-disturbance`` turns off the disturbance, not the truth's bias).
+"""
 
 from __future__ import annotations
 
@@ -58,6 +62,7 @@ def run_cases(
                 scenario.disturbance,
                 ic,
                 ic_rng(config.seed, case_id, i),
+                scenario.truth,
             )
             results.append(result)
             records.append(make_record(case_id, i, config.law, config.seed, ic, result))
@@ -73,10 +78,18 @@ def run(config: SimulateConfig) -> int:
     table_out = table_stream(config.json_path)
     runs = run_cases(config, scenario, None if config.quiet else sys.stderr)
     if config.fuel_ratio:
-        from sim_vehicle.reference import add_fuel_ratios, reference_fuels
+        from sim_vehicle.reference import add_fuel_ratios, reference_certificates
 
         records = [r for cr in runs for r in cr.records]
-        add_fuel_ratios(records, reference_fuels(scenario, [(r["case"], r["ic"]) for r in records]))
+        refs = reference_certificates(scenario, [(r["case"], r["ic"]) for r in records])
+        add_fuel_ratios(records, {key: ref.fuel_kg for key, ref in refs.items()})
+        uncertified = sum(not ref.certified for ref in refs.values())
+        print(
+            f"fuel ratios over certified references only: {uncertified} of {len(refs)} "
+            "initial conditions have none (infeasible, or the relaxation is not lossless or its "
+            "thrust does not land open loop)",
+            file=table_out,
+        )
     for cr in runs:
         print(format_case_table(cr.case_id, cr.name, cr.records), file=table_out)
         print(file=table_out)

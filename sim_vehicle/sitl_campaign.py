@@ -7,9 +7,10 @@ draws in waves: each wave is up to ``wave`` SITL vehicles (:class:`sim_vehicle.r
 VehicleRuntime`, lockstep) sharing one zenoh session and one thread
 (:func:`sim_vehicle.fleet.fly_fleet`), each with its draw's dispersed vehicle and disturbance,
 initial state and noise stream (``flight_rng(seed, i)``), as MAVLink system ``1 + its slot in
-the wave``, named ``campaign-s<seed>-d<draw>``. The service guides every vehicle of the run;
-a wave starts once the service has let the last wave's system ids go (its
-``SYSTEM_ID_LEASE_S``), so that no vehicle is refused an id another has just held.
+the wave``, named ``campaign-s<seed>-d<draw>``. Each announces its dispersed vehicle and flies
+the base scenario's ``[truth]`` on top of it, as the in-process flight does. The service
+guides every vehicle of the run; a wave starts once the service has let the last wave's system
+ids go (its ``SYSTEM_ID_LEASE_S``), so that no vehicle is refused an id another has just held.
 
 What each side sees is what the in-process loop sees (:mod:`sim_vehicle.telemetry`: states
 stamped in whole milliseconds with float32 values, float32 commands; the announcement in

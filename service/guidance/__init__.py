@@ -29,7 +29,8 @@ def make_law(name: str, **params: Any) -> GuidanceLaw:
 
     A law behind the glide-slope filter (``critic-cone``, ``zemzev-cone``) takes its inner
     law's parameters as a table ``inner`` and the filter's as a table ``cone``, e.g.
-    ``{"inner": {"braking_gate": 0.7}, "cone": {"alpha_per_s": 2.0}}``.
+    ``{"inner": {"braking_gate": 0.7}, "cone": {"alpha_per_s": 2.0}}``; a key that is neither
+    is the inner law's, so ``{"adapt": false}`` freezes the critic behind the filter.
     """
     try:
         cls = LAWS[name]
@@ -45,13 +46,15 @@ def make_law(name: str, **params: Any) -> GuidanceLaw:
 
 
 def _filtered_params(cls: type[Filtered], params: dict[str, Any]) -> dict[str, Any]:
-    """``inner`` and ``cone`` given as tables built into the inner law and the filter."""
-    out = dict(params)
+    """``inner`` and ``cone`` given as tables built into the inner law and the filter; any
+    other key is the inner law's (``{"adapt": false}`` is ``{"inner": {"adapt": false}}``)."""
+    out: dict[str, Any] = {key: params[key] for key in ("inner", "cone") if key in params}
+    loose = {key: value for key, value in params.items() if key not in ("inner", "cone")}
     inner = out.get("inner")
-    if isinstance(inner, Mapping):
-        out["inner"] = type(cls().inner)(**inner)
-    elif inner is not None:
+    if inner is not None and not isinstance(inner, Mapping):
         raise TypeError("inner must be a table of the inner law's parameters")
+    if loose or inner is not None:
+        out["inner"] = type(cls().inner)(**{**(inner or {}), **loose})
     cone = out.get("cone")
     if isinstance(cone, Mapping):
         out["cone"] = ConeFilter(**cone)

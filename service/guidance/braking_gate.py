@@ -70,6 +70,30 @@ def braking_gate(
         )
 
 
+def least_gated_fraction(z_m: Any, mass_kg: Any, t_go_s: Any, problem: Any) -> Any:
+    """The burn fraction at and below which no gate exists from height ``z_m`` with ``t_go_s``
+    to go: the discriminant above is positive exactly when A T^2 > 2 (z - zf) + g0 T^2, i.e.
+    kappa > m (g0 + 2 (z - zf) / T^2) / F_z,max (hover's share of F_z,max plus what covering the
+    height in the time left adds to it)."""
+    with np.errstate(all="ignore"):
+        need = problem.gravity_m_s2 + 2.0 * (z_m - problem.zf_m) / (t_go_s * t_go_s)
+        return mass_kg * need / problem.fz_max_n
+
+
+def coasting_fraction(z_m: Any, vz_m_s: Any, mass_kg: Any, t_go_s: Any, problem: Any) -> Any:
+    """The burn fraction whose gate is reached by coasting alone: from (z, vz), a free fall of
+    s = (2 (z - zf) + vz T) / (g0 T - vz) then a burn of tau = T - s at net n = (g0 s - vz) / tau
+    ends at rest at zf at tf; kappa = m (n + g0) / F_z,max. NaN where there is no such coast
+    (s < 0: the final burn is due now, or tau <= 0)."""
+    g0, T = problem.gravity_m_s2, t_go_s
+    with np.errstate(all="ignore"):
+        coast = (2.0 * (z_m - problem.zf_m) + vz_m_s * T) / (g0 * T - vz_m_s)
+        tau = T - coast
+        net = (g0 * coast - vz_m_s) / tau
+        kappa = mass_kg * (net + g0) / problem.fz_max_n
+        return np.where((coast >= 0.0) & (tau > 0.0), kappa, np.nan)
+
+
 _HALF, _TWO, _ZERO = np.array(0.5), np.array(2.0), np.array(0.0)
 
 

@@ -39,12 +39,17 @@ _EDGE_LIMIT = 1.0 + 1e-12
 
 @dataclass(frozen=True)
 class ConeFilter:
-    """alpha [1/s]: class-K gain; braking_fraction: share of the box's best acceleration along
-    grad h that the barrier counts on; slack_m: how far outside the cone the filter tolerates
-    (inside the 0.5 m of the ``landed`` definition)."""
+    """alpha [1/s]: class-K gain; the barrier's braking acceleration along grad h counts on the
+    share ``braking_fraction`` of F_x,max and ``vertical_braking_fraction`` of F_z,max (with
+    gravity and d_hat as they act): a landing at the apex brakes along grad h at tan(theta)
+    times the final burn's net deceleration, so the vertical share has to exceed the burn's
+    fraction of F_z,max (docs/critic.md item 10), while the lateral share stays at half;
+    slack_m: how far outside the cone the filter tolerates (inside the 0.5 m of the ``landed``
+    definition)."""
 
     alpha_per_s: float = 1.0
     braking_fraction: float = 0.5
+    vertical_braking_fraction: float = 0.9
     slack_m: float = 0.25
 
     def constraint_many(
@@ -79,8 +84,9 @@ class ConeFilter:
         terms[1] *= c
         h_dot, drift = terms[:, :, 1] + terms[:, :, 0]
         # |c| . F_max: the box's best thrust along grad h (either side)
-        reach = problems.thrust_along_cone_normal_n
-        a_b = np.maximum(self.braking_fraction * (reach / m + drift), 1e-6)
+        fmax = problems.thrust_max_n
+        reach = self.braking_fraction * fmax[:, 0] + self.vertical_braking_fraction * t * fmax[:, 1]
+        a_b = np.maximum(reach / m + drift, 1e-6)
         margin = h + self.slack_m
         if np.count_nonzero(margin == _ZERO):
             margin = max_(margin, 0.0)  # a zero margin keeps its sign, as Python's max has it

@@ -8,20 +8,34 @@ re-plans it flies the plan: the planned thrust acceleration of the current node 
 measured mass, clipped to the box. Only flight-computer knowledge enters: measured state, mass
 and time, the known gravity and the announced limits.
 
-What differs from the reference problem, and why (each a parameter; measured on the paper's 60
-ICs with the disturbance on, seeds 0-3):
+What differs from the reference problem, and why (each a parameter; every gain is a share of a
+vehicle's own limits, fuel value or tf, measured on the shipped families of
+``sim_vehicle/scenarios``, ``docs/lab/families.md``):
 
-* **Vertical headroom.** The fuel-optimal descent ends in a burn with F_z saturated for the
-  last ~12 s, so a re-plan has no authority left against a downward disturbance. Over the last
-  ``fz_headroom_window_s`` of the horizon the plan's F_z limit is lowered by ``fz_headroom``;
-  the remaining authority is still available, at ``headroom_penalty_kg_per_m_s`` of
-  fuel-equivalent per m/s it provides (a soft limit), so a re-plan that needs it uses it
-  rather than failing. With 10 %, 60/60 land on seeds 0-3 (miss <= 0.012 m); with 5 %, 60/60
-  on seed 0 but misses up to 0.15 m and cone margins down to -0.26 m; with none, 0/60.
+* **Vertical headroom.** The fuel-optimal descent ends in a burn with F_z saturated, so a
+  re-plan has no authority left against a downward disturbance. Over the plan's final burn
+  (the previous plan's trailing run of intervals at half its largest thrust or more, plus one
+  re-plan period; the whole horizon for the first plan) the plan's F_z limit is lowered by a
+  share of F_z,max sized from the disturbance the law measures: ``fz_headroom`` (2 %) plus
+  ``headroom_sigmas`` (3) RMS of the estimated vertical disturbance over ``spread_window_s``
+  (10 s), at most ``fz_headroom_max`` (25 %). The remaining authority is still available, at
+  ``headroom_penalty`` (6) times the fuel a velocity change costs the vehicle (m / c per m/s)
+  per m/s it provides (a soft limit), so a re-plan that needs it uses it rather than failing.
+  A fixed 10 % over the last 10 s (no longer selectable) landed the paper's ICs but cost fuel
+  on short descents with no disturbance at all, where the optimum burns at nearly full thrust,
+  and a 10 s window left a 25 s descent's final burn unprotected. The floor is a compromise
+  between two failures, on the draws of ``docs/lab/families.md``: with 2 %, a light lander's
+  lofted plans (1.5 s nodes) schedule final burns at 98 % of F_z,max, fall behind them and
+  re-plan infeasible (7 of 196 certified calm ``gfold_light`` draws crash); with 5 %
+  (``{"fz_headroom": 0.05}``), the heavy lander, which needs most of its margin, keeps too much
+  of it back with its disturbance on (156 of 200 landed against 188). Neither is solved by
+  the floor.
 * **Soft terminal condition.** r(tf) = r* and v(tf) = 0 become L1 penalties of
-  ``miss_penalty_kg_per_m`` (per metre) and ``miss_penalty_kg_per_m_s`` (per m/s) of fuel;
-  an exact penalty: if the target is reachable it is reached, and if not the re-plan returns a
-  best effort instead of "infeasible".
+  ``miss_penalty`` (60) times m / c per m/s and, per metre, the same over one re-plan period:
+  an exact penalty scaled to the vehicle (a fixed 1000 kg per m and per m/s is 1160 times a
+  2 t lander's fuel per m/s, and crashed it): if the target is reachable it is reached, and if
+  not the re-plan
+  returns a best effort instead of "infeasible".
 * **Box at the planned mass** (``box_model = "fixed-mass"``): |u_i| <= F_i,max / m_ref with
   m_ref from the previous plan. With the tangent (``"tangent"``) and a hard limit, a nearly
   infeasible re-plan inflates sigma above ||u||, burning fictitious fuel so the lighter
@@ -29,7 +43,7 @@ ICs with the disturbance on, seeds 0-3):
   (measured: a 2 MN burst at t_go = 3 s, +120 kg on case 1 IC 14). The fixed-mass box leaves
   sigma no such use; with the soft headroom both models land every IC at nearly equal fuel.
 * **Cone margin.** The glide slope is tightened by ``cone_margin_m``, tapering linearly to zero
-  over the last ``cone_margin_taper_s`` of the horizon (the cone's apex is the target). Without
+  over the last ``cone_margin_taper`` (a tenth) of tf (the cone's apex is the target). Without
   it the disturbance pushes one descent (seed 0) 0.50 m outside the cone between re-plans.
 * **Disturbance estimate** (``estimate_disturbance``, off by default): successive velocities
   and the law's own commands give d_hat (:mod:`service.guidance.estimation`), low-pass
@@ -38,8 +52,9 @@ ICs with the disturbance on, seeds 0-3):
   fuel ratio 1.0046 against 1.0024 without, worst 1.0105 against 1.0075): re-planning at 1 Hz
   absorbs the disturbance on its own.
 
-Terminal phase: below t_go = ``terminal_s`` (2 s) the re-plans become short and ill-conditioned
-(node interval 40 ms, the tail burn at its limit), so the law stops re-planning and flies
+Terminal phase: below t_go = ``terminal`` tf (4 % of tf, 2 s on the paper's) the re-plans
+become short and ill-conditioned (node interval 40 ms, the tail burn at its limit), so the law
+stops re-planning and flies
 ZEM/ZEV, a = 6 ZEM/T^2 - 2 ZEV/T with gravity (and d_hat if estimated) folded in, box-clipped.
 
 Failures: a re-plan that fails (infeasible, solver error, any exception) keeps the previous
@@ -105,6 +120,8 @@ class ConvexState:
     previous: Observation | None = None
     last_force_n: Array = field(default_factory=lambda: np.zeros(2))
     disturbance_m_s2: Array = field(default_factory=lambda: np.zeros(2))
+    disturbance_ms: Array = field(default_factory=lambda: np.zeros(2))
+    samples: int = 0
     replans: int = 0
     failures: int = 0
     last_status: str = "none"
@@ -127,28 +144,30 @@ class ConvexStates:
 class Convex(OneVehicle):
     """Receding-horizon fuel-optimal guidance; the module docstring explains each parameter.
 
-    Defaults: 50 nodes, re-plan at 1 Hz, ZEM/ZEV below t_go = 2 s, 3 linearisations on the
-    first plan and one (about the previous plan's mass) per re-plan after, 1 m cone margin
-    tapering over 5 s, 10 % F_z headroom over the last 10 s, miss penalties 1000 kg per m and
-    per m/s.
+    Defaults: 50 nodes, re-plan at 1 Hz, ZEM/ZEV below t_go = 4 % of tf, 3 linearisations on
+    the first plan and one (about the previous plan's mass) per re-plan after, 1 m cone margin
+    tapering over the last tenth of tf, F_z headroom of 2 % plus 3 RMS of the measured
+    disturbance over the final burn, miss penalties 60 and headroom penalty 6 times the fuel a
+    velocity change costs (m / c per m/s).
     """
 
     name: ClassVar[str] = "convex"
     nodes: int = 50
     replan_period_s: float = 1.0
-    terminal_s: float = 2.0
+    terminal: float = 0.04
     first_iterations: int = 3
     cone_margin_m: float = 1.0
-    cone_margin_taper_s: float = 5.0
-    fz_headroom: float = 0.1
-    fz_headroom_window_s: float = 10.0
+    cone_margin_taper: float = 0.1
+    fz_headroom: float = 0.02
+    headroom_sigmas: float = 3.0
+    fz_headroom_max: float = 0.25
+    spread_window_s: float = 10.0
     estimate_disturbance: bool = False
     disturbance_filter_s: float = 1.0
     disturbance_lookahead_s: float = 3.0
     box_model: Literal["fixed-mass", "tangent"] = "fixed-mass"
-    headroom_penalty_kg_per_m_s: float = 100.0
-    miss_penalty_kg_per_m: float = 1000.0
-    miss_penalty_kg_per_m_s: float = 1000.0
+    headroom_penalty: float = 6.0
+    miss_penalty: float = 60.0
     t_go_floor_s: float = 0.05
 
     def __post_init__(self) -> None:
@@ -156,8 +175,10 @@ class Convex(OneVehicle):
             raise ValueError(f"nodes must be >= 2, got {self.nodes}")
         if self.replan_period_s <= 0:
             raise ValueError("replan_period_s must be > 0")
-        if not 0.0 <= self.fz_headroom < 1.0:
-            raise ValueError("fz_headroom must lie in [0, 1)")
+        if not 0.0 <= self.fz_headroom <= self.fz_headroom_max < 1.0:
+            raise ValueError("need 0 <= fz_headroom <= fz_headroom_max < 1")
+        if not (self.headroom_sigmas >= 0.0 and self.spread_window_s > 0.0):
+            raise ValueError("need headroom_sigmas >= 0 and spread_window_s > 0")
         if self.first_iterations < 1:
             raise ValueError("first_iterations must be >= 1")
 
@@ -201,6 +222,14 @@ class Convex(OneVehicle):
             ]
         )
 
+    def headroom_fraction(self, obs: Observation, problem: GuidanceProblem, spread: Array) -> float:
+        """The share of F_z,max the plan keeps in hand over its final burn: ``fz_headroom`` plus
+        ``headroom_sigmas`` RMS of the estimated vertical disturbance, as a share of F_z,max at
+        the measured mass, at most ``fz_headroom_max``."""
+        rms = math.sqrt(max(float(spread[1]), 0.0))
+        share = self.fz_headroom + self.headroom_sigmas * rms * obs.mass_kg / problem.fz_max_n
+        return min(share, self.fz_headroom_max)
+
     # ------------------------------------------------------------------ planning
     def _inputs(
         self,
@@ -209,14 +238,16 @@ class Convex(OneVehicle):
         t_go: float,
         z_ref: Array,
         disturbance: Array,
+        window_s: float,
+        headroom_share: float,
     ) -> PlanInputs:
         n = self.nodes
         h = t_go / n
         node_t_go = t_go - h * np.arange(1, n + 1)
-        taper = np.clip(node_t_go / max(self.cone_margin_taper_s, 1e-9), 0.0, 1.0)
+        taper = np.clip(node_t_go / max(self.cone_margin_taper * problem.tf_s, 1e-9), 0.0, 1.0)
         margin = self.cone_margin_m * taper
         interval_t_go = t_go - h * np.arange(n)
-        derate = np.where(interval_t_go <= self.fz_headroom_window_s, self.fz_headroom, 0.0)
+        derate = np.where(interval_t_go <= window_s, headroom_share, 0.0)
         limits = np.vstack([np.full(n, problem.fx_max_n), problem.fz_max_n * (1.0 - derate)])
         mass_ref = obs.mass_kg * np.exp(z_ref[:-1])
         if self.box_model == "tangent":
@@ -224,6 +255,7 @@ class Convex(OneVehicle):
         else:
             a, b = fixed_mass_box(limits, mass_ref)
         headroom = problem.fz_max_n * derate / mass_ref
+        fuel_per_m_s = obs.mass_kg / problem.exhaust_velocity_m_s
         z_floor = math.log(problem.dry_mass_kg / obs.mass_kg) if obs.mass_kg > 0 else 0.0
         start = h * np.arange(n)
         fade = np.exp(-start / max(self.disturbance_lookahead_s, 1e-9))
@@ -238,10 +270,10 @@ class Convex(OneVehicle):
             np.full(n + 1, z_floor),
             margin,
             accel_m_s2=accel,
-            miss_penalty_kg_per_m=self.miss_penalty_kg_per_m,
-            miss_penalty_kg_per_m_s=self.miss_penalty_kg_per_m_s,
+            miss_penalty_kg_per_m=self.miss_penalty * fuel_per_m_s / self.replan_period_s,
+            miss_penalty_kg_per_m_s=self.miss_penalty * fuel_per_m_s,
             headroom_z_m_s2=headroom,
-            headroom_penalty_kg_per_m_s=self.headroom_penalty_kg_per_m_s,
+            headroom_penalty_kg_per_m_s=self.headroom_penalty * fuel_per_m_s,
         )
 
     def _solve(
@@ -251,6 +283,7 @@ class Convex(OneVehicle):
         t_go: float,
         previous: ConvexPlan | None,
         disturbance: Array,
+        headroom: float,
     ) -> tuple[ConvexPlan | None, str, float]:
         n = self.nodes
         node_t = obs.t_s + np.linspace(0.0, t_go, n + 1)
@@ -264,14 +297,17 @@ class Convex(OneVehicle):
             iterations = self.first_iterations
         solved: PlanSolution | None = None
         status, solve_s = "none", 0.0
-        inputs = self._inputs(problem, obs, t_go, z_ref, disturbance)
+        window = t_go  # the first plan keeps the headroom throughout, later ones in the final burn
+        if previous is not None:
+            window = _final_burn_s(previous) + self.replan_period_s
+        inputs = self._inputs(problem, obs, t_go, z_ref, disturbance, window, headroom)
         for _ in range(iterations):
             sol = solve_shared(n, problem, inputs, soft=True)
             status, solve_s = sol.status, solve_s + sol.solve_s
             if not sol.solved:
                 break
             solved = sol
-            inputs = self._inputs(problem, obs, t_go, sol.z, disturbance)
+            inputs = self._inputs(problem, obs, t_go, sol.z, disturbance, window, headroom)
         if solved is None or not np.all(np.isfinite(solved.u_m_s2)):
             return None, status, solve_s
         plan = ConvexPlan(
@@ -317,14 +353,18 @@ class Convex(OneVehicle):
             held = np.clip(np.nan_to_num(state.last_force_n), -fmax, fmax)
             return state, held, StepInfo(extra={"mode": "rejected-input", **_counts(state)})
 
-        disturbance = state.disturbance_m_s2
-        if self.estimate_disturbance and state.previous is not None:
+        disturbance, spread, samples = state.disturbance_m_s2, state.disturbance_ms, state.samples
+        if state.previous is not None:
             dt = obs.t_s - state.previous.t_s
             if dt > 0:
                 sample = estimate_disturbance(state.previous, obs, state.last_force_n, problem)
                 if np.all(np.isfinite(sample)):
-                    gain = 1.0 - math.exp(-dt / max(self.disturbance_filter_s, 1e-9))
-                    disturbance = disturbance + gain * (sample - disturbance)
+                    samples += 1
+                    weight = max(1.0 - math.exp(-dt / self.spread_window_s), 1.0 / samples)
+                    spread = spread + weight * (sample * sample - spread)
+                    if self.estimate_disturbance:
+                        gain = 1.0 - math.exp(-dt / max(self.disturbance_filter_s, 1e-9))
+                        disturbance = disturbance + gain * (sample - disturbance)
 
         t_go = problem.tf_s - obs.t_s
         plan, status = state.plan, state.last_status
@@ -332,7 +372,7 @@ class Convex(OneVehicle):
         attempted = state.attempted_at_s
         replanned = False
         extra: dict[str, Any] = {}
-        if t_go <= self.terminal_s:
+        if t_go <= self.terminal * problem.tf_s:
             mode = "terminal"
             accel = self._zemzev(obs, problem, disturbance)
         else:
@@ -344,7 +384,10 @@ class Convex(OneVehicle):
             if due:
                 attempted = obs.t_s
                 try:
-                    new_plan, status, solve_s = self._solve(problem, obs, t_go, plan, disturbance)
+                    headroom = self.headroom_fraction(obs, problem, spread)
+                    new_plan, status, solve_s = self._solve(
+                        problem, obs, t_go, plan, disturbance, headroom
+                    )
                 except Exception as err:  # the law must never raise: report and fall back
                     new_plan, status, solve_s = None, f"error: {type(err).__name__}: {err}", 0.0
                 replanned = True
@@ -369,12 +412,23 @@ class Convex(OneVehicle):
             previous=obs,
             last_force_n=force,
             disturbance_m_s2=disturbance,
+            disturbance_ms=spread,
+            samples=samples,
             replans=replans,
             failures=failures,
             last_status=status,
         )
         extra.update(mode=mode, replanned=replanned, status=status, **_counts(new_state))
         return new_state, force, StepInfo(disturbance_estimate_m_s2=disturbance, extra=extra)
+
+
+def _final_burn_s(plan: ConvexPlan) -> float:
+    """How long before the plan's end its final burn begins: the trailing run of intervals
+    whose thrust acceleration is at least half the plan's largest."""
+    size = np.linalg.norm(plan.u_m_s2, axis=1)
+    low = np.flatnonzero(size < 0.5 * np.max(size))
+    start = 0 if len(low) == 0 else int(low[-1]) + 1
+    return max(plan.end_s - (plan.t0_s + start * plan.interval_s), 0.0)
 
 
 def _counts(state: ConvexState) -> dict[str, int]:

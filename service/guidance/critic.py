@@ -22,12 +22,17 @@ lists every deviation from the paper. In short, per axis i in (x, z):
   gravity-carrying part of the demand and bends the descent into the ground (fixed W = 0.9 or
   1.5 crash, measured). The weights are therefore projected onto a narrow trust region.
 * Fuel: the demand aims not at the target but at the braking gate
-  (``service.guidance.braking_gate``): the state from which a final burn at 0.65 F_z,max lands
-  at tf, reached by a coast, re-solved from every state and held fixed over the sample. The
-  lander burns early, coasts and brakes on both axes together, as the fuel-optimal descent
-  does; 1 s before the gate the aim switches (latched) to the target. The weights adapt only
-  from then on, while the aim is fixed. Worst fuel ratio behind the filter: 1.140 aiming at the
-  target throughout, 1.032 at the gate (docs/critic.md items 6 and 7).
+  (``service.guidance.braking_gate``): the state from which a final burn at a fraction kappa
+  of F_z,max lands at tf, reached by a coast, re-solved from every state and held fixed over the
+  sample. The lander burns early, coasts and brakes on both axes together, as the fuel-optimal
+  descent does; 1 s before the gate the aim switches (latched) to the target. The weights adapt
+  only from then on, while the aim is fixed. kappa comes from the vehicle's announcement and
+  first state, not from a constant (``Critic.burn_thrust_n``, docs/critic.md item 7): the least
+  fraction that has a gate at all, kappa_0 (hover plus what the height in the time left adds),
+  plus the share b (1 - kappa_0) of the margin above it, so a vehicle with little margin keeps
+  most of it in hand; raised toward a coast-only gate where the lander is slower than the gate
+  needs. No gate at any thrust (kappa_0 >= 1): the law aims at the target and reports
+  ``no_gate``.
 * The alternative to the gate: a scheduled gain, a = k(T) a_zz + (k(T) - 1) g, which corrects the
   zero-effort errors early while gravity is carried as it is; psi_a becomes psi_a(y)/k, which
   keeps eq. (23) returning F tanh(W g(y)). Worst fuel ratio 1.063 with (4, 10 s, 25 s).
@@ -45,7 +50,12 @@ import numpy as np
 
 from service.guidance.adaptive import AdaptiveState, WeightIntegrator, adapt_unchecked
 from service.guidance.batch import ObservationBatch, ProblemBatch, StepInfoBatch, all_true, put
-from service.guidance.braking_gate import BrakingGate, gate_into
+from service.guidance.braking_gate import (
+    BrakingGate,
+    coasting_fraction,
+    gate_into,
+    least_gated_fraction,
+)
 from service.guidance.estimation import disturbance_unchecked
 from service.guidance.exact import dot, matvec, max_, pow_
 from service.guidance.law import OneVehicle
@@ -129,7 +139,7 @@ class _Fixed:
         """(3, 2, 1): the factors of q in -6 R q/T^3, -2 q g T/T^3 and 2 q v_aim/T^3."""
         self.gz = -p.gravity_m_s2
         self.half_gz = 0.5 * self.gz
-        self.burn_n = None if burn is None else burn * p.fz_max_n
+        self.gated = burn is not None
         self.gravity_vector = p.gravity_vector_m_s2
         self.tan = p.tan_glide_slope
 
@@ -314,6 +324,7 @@ class CriticState:
     dpsi_dx: Array
     dpsi_dt: Array
     braking: Mask
+    burn_n: Array
 
 
 @dataclass(frozen=True)
@@ -322,10 +333,12 @@ class Critic(OneVehicle):
 
     Defaults: R = (0.5, 0.8) as in Sec. 4; W(0) = 1; cl = 0.1; adaptation gain 0.05; weights
     projected onto the trust region [0.98, 1.1] (docs/critic.md says why it is narrow);
+    ``adapt = False`` freezes the weights at W(0) (the residual is still computed and reported);
     y_c = 0.999; the paper's barrier (10) with sigma1 = sigma2 = 1;
     w in Xi is gravity plus the disturbance estimated from velocity samples and own commands;
-    the demand aims at the braking gate for a final burn at ``braking_gate`` = 0.65 of F_z,max
-    (``service.guidance.braking_gate``) until the gate is ``gate_switch_s`` = 1 s away, then at
+    the demand aims at the braking gate for a final burn derived from the announcement
+    (``braking_gate`` = b = 0.9, ``coast_raise`` = 0.5: :meth:`burn_thrust_n`) until the gate is
+    ``gate_switch_s`` = 1 s away, then at
     the target to the end. ``braking_gate = None`` aims at the target throughout, optionally
     with the demand's gain schedule (k0, T_lo, T_hi), e.g. (4, 10 s, 25 s): the zero-effort
     errors corrected four times harder until 25 s to go, the energy-optimal demand from 10 s
@@ -351,15 +364,19 @@ class Critic(OneVehicle):
     barrier_floor_m: float = 1e-3
     t_go_floor_s: float = 0.3
     gain_schedule: tuple[float, float, float] = (1.0, 0.0, 0.0)
-    braking_gate: float | None = 0.65
+    braking_gate: float | None = 0.9
     gate_switch_s: float = 1.0
+    adapt: bool = True
+    coast_raise: float = 0.5
 
     def __post_init__(self) -> None:
         if self.braking_gate is not None:
-            if not 0.0 < self.braking_gate <= 1.0:
-                raise ValueError(f"braking_gate must be in (0, 1], got {self.braking_gate}")
+            if not 0.0 < self.braking_gate < 1.0:
+                raise ValueError(f"braking_gate must be in (0, 1), got {self.braking_gate}")
             if self.gain_schedule[0] != 1.0:
                 raise ValueError("braking_gate and gain_schedule are alternatives: set one")
+        if not 0.0 <= self.coast_raise <= 1.0:
+            raise ValueError(f"coast_raise must be in [0, 1], got {self.coast_raise}")
         if not self.gate_switch_s >= 0.0:
             raise ValueError(f"gate_switch_s must be >= 0, got {self.gate_switch_s}")
         k0, t_lo, t_hi = self.gain_schedule
@@ -378,7 +395,34 @@ class Critic(OneVehicle):
             np.zeros((n, 6)),
             np.zeros((n, N_WEIGHTS)),
             np.zeros(n, dtype=bool),
+            self.burn_thrust_n(problems, observations),
         )
+
+    def burn_thrust_n(self, problems: ProblemBatch, observations: ObservationBatch) -> Array:
+        """The final burn's thrust (N,), fixed from the first state (``docs/critic.md`` item 7).
+
+        With kappa_0 the least fraction of F_z,max that has a gate from there
+        (:func:`least_gated_fraction`), the burn spends the share b (1 - kappa_0) of the margin
+        1 - kappa_0 above it (b = ``braking_gate``): kappa = kappa_0 + b (1 - kappa_0)^2, so the
+        less margin a vehicle has, the larger the part of it kept in hand against disturbances.
+        Where the gate at kappa needs a downward push first (the lander is slower than a coast
+        into it), kappa is raised toward the fraction a coast alone reaches
+        (:func:`coasting_fraction`), by at most the share ``coast_raise`` of what is left above
+        it. NaN where kappa_0 >= 1: no gate exists at any thrust the box allows; the law then
+        aims at the target throughout and reports ``no_gate``."""
+        n = len(observations)
+        if self.braking_gate is None:
+            return np.full(n, np.nan)
+        t_go = time_to_go_s(problems, observations.t_s, self.t_go_floor_s)
+        z, m = observations.r_m[:, 1], observations.mass_kg
+        with np.errstate(all="ignore"):
+            least = np.maximum(least_gated_fraction(z, m, t_go, problems), 0.0)
+            margin = 1.0 - least
+            kappa = least + self.braking_gate * margin * margin
+            coasting = coasting_fraction(z, observations.v_m_s[:, 1], m, t_go, problems)
+            ceiling = kappa + self.coast_raise * (1.0 - kappa)
+            kappa = np.where(coasting > kappa, np.minimum(coasting, ceiling), kappa)
+            return np.where(least < 1.0, kappa * problems.fz_max_n, np.nan)
 
     def _learn(
         self,
@@ -475,14 +519,14 @@ class Critic(OneVehicle):
         t_go = time_to_go_s(problems, obs.t_s, self.t_go_floor_s)
         aim: _Aim | None = None
         braking = state.braking
-        if fx.burn_n is not None:
+        if fx.gated:
             learning = state.has_previous & braking  # the aim is fixed: learn
             if np.count_nonzero(braking) < n:
                 # the gate, until the final burn begins (latched), the gate is
                 # gate_switch_s away or no coast is left
                 gate = np.empty((2, 2, n))
                 gate_t_go, valid = gate_into(
-                    obs.r_m[:, 0], obs.r_m[:, 1], obs.mass_kg, t_go, fx.burn_n,
+                    obs.r_m[:, 0], obs.r_m[:, 1], obs.mass_kg, t_go, state.burn_n,
                     problems.gravity_m_s2, problems.zf_m, problems.target_x_m, gate,
                 )  # fmt: skip
                 aimed = ~braking & valid & ~(gate_t_go < self.gate_switch_s)
@@ -507,6 +551,8 @@ class Critic(OneVehicle):
             adaptive = put(adaptive, rows, learned)
         else:
             residual = np.full(n, np.nan)
+        if not self.adapt:  # the residual is still reported; the weights stay at W(0)
+            adaptive = state.adaptive
         dpsi_dx, dpsi_dt = np.empty((n, 6)), np.empty((n, N_WEIGHTS))
         m = obs.mass_kg
         m2 = pow_(m, 2)
@@ -519,12 +565,25 @@ class Critic(OneVehicle):
         dv_dv = m2 * (dpsi_a_dv * adaptive.weights.T[0::2])
         force = np.empty((n, 2))
         np.multiply(fx.neg_fmax, np.tanh(dv_dv / m / fx.two_r_fmax), out=force.T)
-        new = CriticState(adaptive, obs, all_true(n), force, dpsi_dx, dpsi_dt, braking)
-        return new, force, StepInfoBatch(adaptive.weights, residual, d_hat)
+        new = CriticState(
+            adaptive, obs, all_true(n), force, dpsi_dx, dpsi_dt, braking, state.burn_n
+        )
+        extra = {
+            "burn_fraction": state.burn_n / problems.fz_max_n,
+            "no_gate": np.isnan(state.burn_n) if fx.gated else np.zeros(n, dtype=bool),
+        }
+        return new, force, StepInfoBatch(adaptive.weights, residual, d_hat, extra)
 
     def commanded(self, state: CriticState, force_n: Array) -> CriticState:
         """``state`` told the thrust actually commanded (N, 2) (the cone filter's)."""
         s = state
         return CriticState(
-            s.adaptive, s.previous, s.has_previous, force_n, s.dpsi_dx, s.dpsi_dt, s.braking
+            s.adaptive,
+            s.previous,
+            s.has_previous,
+            force_n,
+            s.dpsi_dx,
+            s.dpsi_dt,
+            s.braking,
+            s.burn_n,
         )

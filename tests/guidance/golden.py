@@ -1,17 +1,16 @@
 """Recorded descents of every law: the reference the vectorised laws are held to, bit for bit.
 
-``data/golden_descents.npz`` was written by :func:`record` with the laws as they were before
-they were vectorised (``service/guidance`` at commit 3e27507: one scalar ``step`` per vehicle,
-critic and cone filter on hand-written plain-float kernels), passed in as ``make``. Each
-descent is a closed loop in process (``sim_vehicle.lander.Lander``, the default scenario,
-disturbance on, seed 0), flown to tf or ground contact, for every law of ``LAWS`` with its
-defaults and a few :data:`VARIANTS` with other parameters; every observation the law saw and
-everything it returned (command, weights, residual, d_hat, the filter's diagnostics, convex's
-mode) is stored exactly (float64).
-
-:func:`record` with today's laws re-flies the same descents but no longer re-creates that
-reference: regenerating the file with them would turn the test that reads it into a comparison
-of the laws with themselves. It stays here to show how the reference was made.
+``data/golden_descents.npz`` was first written by :func:`record` with the laws as they were
+before they were vectorised (``service/guidance`` at commit 3e27507: one scalar ``step`` per
+vehicle), and rewritten by it when the laws' gains became derived from each vehicle's
+announcement (the braking gate's burn fraction, the cone filter's vertical share, convex's
+scaled penalties and measured headroom), from the laws of that change flown one vehicle at a
+time. Each descent is a closed loop in process (``sim_vehicle.lander.Lander``, the default
+scenario, disturbance on, seed 0), flown to tf or ground contact, for every law of ``LAWS``
+with its defaults and a few :data:`VARIANTS` with other parameters; every observation the law
+saw and everything it returned (command, weights, residual, d_hat, the diagnostics in
+``extra``) is stored exactly (float64). The tests replay them alone, in shuffled batches and
+with other vehicles beside them: each row must reproduce its descent bit for bit.
 """
 
 from __future__ import annotations

@@ -9,7 +9,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from service.guidance.braking_gate import braking_gate, gate_errors
+from service.guidance import make_law
+from service.guidance.braking_gate import (
+    braking_gate,
+    coasting_fraction,
+    gate_errors,
+    least_gated_fraction,
+)
 from service.guidance.critic import Critic
 from service.guidance.problem import GuidanceProblem, Observation
 from sim_vehicle.closed_loop import guidance_problem, ic_rng, observation_of
@@ -123,3 +129,89 @@ def test_the_gate_and_the_gain_schedule_are_alternatives() -> None:
     scheduled = make_law("critic", braking_gate=None, gain_schedule=[4.0, 10.0, 25.0])
     assert isinstance(scheduled, Critic)
     assert scheduled.braking_gate is None
+
+
+def _first_step_extra(law: Critic, problem: GuidanceProblem, obs: Observation) -> dict:
+    state = law.reset(problem, obs)
+    _, force, info = law.step(state, obs, problem)
+    assert np.all(np.isfinite(force))
+    assert np.all(np.abs(force) <= problem.thrust_max_n)
+    return info.extra
+
+
+@pytest.mark.timeout(30)
+def test_the_burn_fraction_comes_from_the_announcement_and_the_first_state() -> None:
+    """kappa = kappa_0 + b (1 - kappa_0)^2 above the least gated fraction kappa_0 when the
+    lander is faster than a coast into the gate; a vehicle with less thrust burns a larger share
+    of its box but keeps the larger part of a smaller margin."""
+    law = Critic()
+    obs = Observation(0.0, np.array([0.0, 1500.0]), np.array([100.0, -75.0]), 56000.0)
+    heavy = GuidanceProblem(**{**PROBLEM.__dict__, "fz_max_n": 0.35e6})
+    kappas = []
+    for problem in (PROBLEM, heavy):
+        least = float(least_gated_fraction(1500.0, 56000.0, problem.tf_s, problem))
+        assert math.isnan(float(coasting_fraction(1500.0, -75.0, 56000.0, 50.0, problem)))
+        extra = _first_step_extra(law, problem, obs)
+        assert not extra["no_gate"]
+        kappa = extra["burn_fraction"]
+        assert kappa == pytest.approx(least + law.braking_gate * (1.0 - least) ** 2)
+        assert least < kappa < 1.0
+        kappas.append((least, kappa))
+    (paper_least, paper_kappa), (heavy_least, heavy_kappa) = kappas
+    assert heavy_kappa > paper_kappa
+    assert 1.0 - heavy_kappa < 1.0 - paper_kappa
+    assert (heavy_kappa - heavy_least) / (1 - heavy_least) < (paper_kappa - paper_least) / (
+        1 - paper_least
+    )
+
+
+@pytest.mark.timeout(30)
+def test_a_slow_lander_raises_its_burn_toward_a_coast_only_gate() -> None:
+    """Slower than the gate needs (35 s to go from 1.5 km at 20 m/s): the burn is raised toward
+    the fraction a coast alone reaches, by at most half of what is left above it."""
+    law = Critic()
+    problem = GuidanceProblem(**{**PROBLEM.__dict__, "tf_s": 35.0})
+    least = float(least_gated_fraction(1500.0, 56000.0, 35.0, problem))
+    base = least + law.braking_gate * (1.0 - least) ** 2
+    for vz, raised in ((-20.0, True), (-60.0, False)):
+        coasting = float(coasting_fraction(1500.0, vz, 56000.0, 35.0, problem))
+        assert (coasting > base) is raised
+        obs = Observation(0.0, np.array([0.0, 1500.0]), np.array([0.0, vz]), 56000.0)
+        kappa = _first_step_extra(law, problem, obs)["burn_fraction"]
+        ceiling = base + law.coast_raise * (1.0 - base)
+        assert kappa == pytest.approx(min(coasting, ceiling) if raised else base)
+
+
+@pytest.mark.timeout(30)
+def test_no_gate_at_any_thrust_is_reported_and_the_command_stays_in_the_box() -> None:
+    """1.5 km with 15 s to go: kappa_0 > 1, no braking gate exists at any thrust; the law aims
+    at the target and reports no_gate."""
+    short = GuidanceProblem(**{**PROBLEM.__dict__, "tf_s": 15.0})
+    obs = Observation(0.0, np.array([0.0, 1500.0]), np.array([100.0, -75.0]), 56000.0)
+    assert float(least_gated_fraction(1500.0, 56000.0, 15.0, short)) > 1.0
+    extra = _first_step_extra(Critic(), short, obs)
+    assert extra["no_gate"]
+    assert math.isnan(extra["burn_fraction"])
+
+
+@pytest.mark.timeout(60)
+def test_frozen_weights_stay_at_their_start_and_the_residual_is_still_reported() -> None:
+    ic = SCENARIO.case(1).initial_states[0]
+    for adapt in (True, False):
+        law = make_law("critic", adapt=adapt)
+        lander = Lander(
+            SCENARIO.vehicle, SCENARIO.mission, SCENARIO.disturbance, ic, ic_rng(0, 1, 0)
+        )
+        obs = observation_of(lander.report())
+        state = law.reset(PROBLEM, obs)
+        weights, residuals = [], []
+        while not lander.done:
+            state, force, info = law.step(state, obs, PROBLEM)
+            weights.append(info.weights)
+            residuals.append(info.residual)
+            lander.step(force, info.weights)
+            obs = observation_of(lander.report())
+        assert lander.outcome().landed
+        assert any(r is not None for r in residuals)
+        moved = not all(np.array_equal(w, np.ones(4)) for w in weights)
+        assert moved is adapt

@@ -27,11 +27,21 @@ def test_a_filtered_law_takes_its_inner_law_and_filter_as_tables() -> None:
 
 
 @pytest.mark.timeout(10)
+def test_a_loose_key_of_a_filtered_law_is_its_inner_laws() -> None:
+    assert make_law("critic-cone", adapt=False) == CriticCone(inner=Critic(adapt=False))
+    assert make_law("critic-cone", adapt=False, inner={"gain": 0.1}) == CriticCone(
+        inner=Critic(adapt=False, gain=0.1)
+    )
+    assert make_law("critic-cone").inner == Critic(adapt=True)
+
+
+@pytest.mark.timeout(10)
 @pytest.mark.parametrize(
     ("name", "params", "words"),
     [
         ("critic", {"nope": 1}, "nope"),
         ("critic-cone", {"inner": {"nope": 1}}, "nope"),
+        ("critic-cone", {"nope": 1}, "nope"),
         ("critic-cone", {"cone": {"slack": 1}}, "slack"),
         ("critic-cone", {"inner": 3}, "inner must be a table"),
         ("zemzev-cone", {"cone": "wide"}, "cone must be a table"),

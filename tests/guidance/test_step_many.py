@@ -100,7 +100,8 @@ def _assert_matches(descent: Descent, steps: list[tuple[np.ndarray, StepInfoBatc
         assert np.array_equal(np.concatenate(d_hat), descent.disturbance_m_s2)
     for key, recorded in descent.extra.items():
         got = np.concatenate([i.extra[key] for i in infos])
-        assert np.array_equal(got.astype(recorded.dtype), recorded), key
+        floats = recorded.dtype.kind == "f"
+        assert np.array_equal(got.astype(recorded.dtype), recorded, equal_nan=floats), key
 
 
 @pytest.mark.parametrize("name", _laws())

@@ -3,6 +3,7 @@ the rejection of bad input, counted by reason, with no setpoint from a rejected 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter
 from typing import Any
@@ -39,10 +40,10 @@ ANNOUNCEMENT = announcement_of(SCENARIO.vehicle, SCENARIO.mission)
 class Rig:
     """A server and one vehicle endpoint on a memory bus; ``pump`` handles what is queued."""
 
-    def __init__(self, vehicle: str = "lander-1", system_id: int = 1) -> None:
+    def __init__(self, vehicle: str = "lander-1", system_id: int = 1, law: str = "zemzev") -> None:
         bus = MemoryBus()
         self.server = GuidanceServer(
-            ServiceConfig(default_law="zemzev"),
+            ServiceConfig(default_law=law),
             MavlinkLink(bus.endpoint(bus.SERVICE), Codec(250, 191)),
         )
         self.vehicle_transport = bus.endpoint(vehicle)
@@ -278,3 +279,33 @@ def test_a_second_vehicle_claiming_a_held_system_id_is_refused_until_the_first_g
     now[0] += 3.5  # the first silent for longer than the lease: the id passes on
     send(second, ANNOUNCEMENT)
     assert server.peers["second"].session is not None
+
+
+@pytest.mark.timeout(30)
+def test_a_law_in_its_degraded_mode_is_reported_once_and_still_answers() -> None:
+    """15 s to go from 1.5 km: no braking gate at any thrust the paper's vehicle has, so the
+    critic aims at the target and says so, once per session; every state is still answered."""
+    rig = Rig(law="critic-cone")
+    rig.send(dataclasses.replace(ANNOUNCEMENT, tf_s=15.0))
+    rig.send(CommandAck(Command.MISSION_START, CommandResult.ACCEPTED))
+    rig.inbox()
+    rig.send(state(0.0))
+    first = rig.inbox()
+    rig.send(state(0.1))
+    second = rig.inbox()
+    degraded = [m for m in first if isinstance(m, StatusText) and "degraded" in m.text]
+    assert len(degraded) == 1
+    assert not [m for m in second if isinstance(m, StatusText) and "degraded" in m.text]
+    assert [sp.time_s for sp in setpoints(first + second)] == [0.0, 0.1]
+
+
+@pytest.mark.timeout(30)
+def test_a_law_with_a_gate_reports_no_degraded_mode() -> None:
+    rig = Rig(law="critic-cone")
+    rig.send(ANNOUNCEMENT)
+    rig.send(CommandAck(Command.MISSION_START, CommandResult.ACCEPTED))
+    rig.inbox()
+    rig.send(state(0.0))
+    messages = rig.inbox()
+    assert not [m for m in messages if isinstance(m, StatusText) and "degraded" in m.text]
+    assert len(setpoints(messages)) == 1

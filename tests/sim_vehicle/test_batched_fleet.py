@@ -115,8 +115,9 @@ def test_a_lockstep_fleet_flies_in_batches_and_replays_the_recorded_descents(
     bus: MemoryBus, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Case 1 ICs 0, 10 and 19 with 9 others, one fleet: samples are flown several vehicles
-    at a time, and the three recorded descents (``data/``, flown before the fleet was
-    batched) come out bit for bit."""
+    at a time, and the three recorded descents (``data/``, each flown alone in a fleet of one,
+    so never batched, with the default law; re-recorded when the laws' gains became derived
+    from the announcement) come out bit for bit."""
     sizes: list[int] = []
 
     def counting(landers: list[Lander], forces: list[np.ndarray]) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,8 @@ PARAMETERS = (
 REQUIRED_FIELDS = {
     "draw", "law", "seed", *PARAMETERS, *(f.name for f in fields(Outcome)), "wall_s",
     "feasible", "reference_status", "reference_fuel_kg", "fuel_ratio",
+    "reference_solver_status", "reference_slack_max_m_s2", "reference_open_loop_miss_m",
+    "reference_open_loop_speed_m_s", "reference_open_loop_min_cone_margin_m",
 }  # fmt: skip
 PAPER_IC = Dispersion(  # case 3's IC at vx0 = 100 m/s, vehicle and disturbance dispersed
     rx0_range_m=(1000.0, 1000.0),
@@ -167,13 +170,19 @@ def test_reference_marks_an_impossible_draw_infeasible_and_excludes_it() -> None
     for r in feasible:
         assert r.keys() >= REQUIRED_FIELDS
         assert r["feasible"] is True
-        assert r["reference_status"] == "optimal"
+        assert r["reference_status"] == r["reference_solver_status"] == "optimal"
+        assert r["reference_slack_max_m_s2"] < 1e-6
+        assert r["reference_open_loop_miss_m"] <= 1.0
+        assert r["reference_open_loop_speed_m_s"] <= 1.0
         assert r["reference_fuel_kg"] > 0
         assert r["fuel_ratio"] == pytest.approx(r["fuel_kg"] / r["reference_fuel_kg"])
         assert (r["reference_nodes"], r["reference_refined"]) == (40, False)  # 20 and 40 agree
     (bad,) = impossible
     assert bad["feasible"] is False
     assert "infeasible" in bad["reference_status"]
+    assert bad["reference_solver_status"] == bad["reference_status"]
+    assert bad["reference_slack_max_m_s2"] is None
+    assert bad["reference_open_loop_miss_m"] is None
     assert bad["reference_fuel_kg"] is None
     assert bad["fuel_ratio"] is None
     assert not bad["landed"]
@@ -183,6 +192,7 @@ def test_reference_marks_an_impossible_draw_infeasible_and_excludes_it() -> None
     assert s["draws"] == 3
     assert s["feasible"] == 2
     assert s["infeasible"] == 1
+    assert s["uncertified"] == 0
     assert s["landed"] == sum(r["landed"] for r in feasible)  # the bad draw counts nowhere
     assert s["landed_rate"] == pytest.approx(s["landed"] / 2)
     assert s["crashed"] == sum(r["crashed"] for r in feasible)
@@ -194,10 +204,23 @@ def test_reference_marks_an_impossible_draw_infeasible_and_excludes_it() -> None
 @pytest.mark.timeout(60)
 def test_reference_near_the_edge_of_feasibility_is_refined() -> None:
     # riding the cone: the optimum converges like 1/N, so 20 and 40 nodes disagree
-    edge = InitialState(2190.0, 1530.0, 80.0, -80.0)
+    edge = InitialState(1700.0, 1530.0, 80.0, -80.0)
     result = solve_draw_reference(BASE, edge, 20, 60)
-    assert result.solved
+    assert result.certified
     assert result.nodes == 60
+
+
+@pytest.mark.timeout(60)
+def test_a_relaxation_that_is_not_lossless_is_refined_and_stays_uncertified() -> None:
+    # past the cone's reach: every grid's optimum burns fictitious propellant
+    beyond = InitialState(2190.0, 1530.0, 80.0, -80.0)
+    result = solve_draw_reference(BASE, beyond, 20, 60)
+    assert result.result.solved
+    assert result.status == "not_lossless"
+    assert result.nodes == 60
+    assert result.certificate.slack_max_m_s2 > 1e6 * result.certificate.slack_tolerance_m_s2
+    assert result.certificate.open_loop_miss_m > 100.0
+    assert math.isnan(result.fuel_kg)
 
 
 def synthetic(draw_index: int, feasible: bool | None, **outcome: Any) -> dict[str, Any]:

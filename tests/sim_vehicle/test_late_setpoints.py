@@ -13,7 +13,6 @@ import math
 import numpy as np
 import pytest
 
-import service.guidance.estimation as estimation
 from service.guidance import DEFAULT_LAW, make_law
 from sim_vehicle.closed_loop import guidance_problem, ic_rng, observation_of
 from sim_vehicle.lander import Lander
@@ -49,16 +48,14 @@ def fly_late(case_id: int, ic: int, seed: int, max_delay_samples: float) -> Outc
 
 
 @pytest.mark.timeout(60)
-def test_the_cone_rider_stays_inside_the_cone_with_late_setpoints(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
+def test_the_cone_rider_stays_inside_the_cone_with_late_setpoints() -> None:
     """Case 1 IC 19 rides the cone with the lateral thrust near the box. With setpoints up to
-    two samples late it stays within the landed tolerance; without the clip on the disturbance
-    estimate (service.guidance.estimation) the same delays took it 0.79 m outside (measured:
-    -0.34 m clipped against -0.35 to -0.79 m unclipped over delay seeds 0-4 and this one)."""
-    clipped = fly_late(1, 19, seed=2119, max_delay_samples=2.0)
-    assert clipped.landed, clipped
-    assert clipped.min_glide_slope_margin_m > -0.4
-    monkeypatch.setattr(estimation, "DISTURBANCE_BOUND_M_S2", math.inf)
-    unclipped = fly_late(1, 19, seed=2119, max_delay_samples=2.0)
-    assert unclipped.min_glide_slope_margin_m < -0.5  # the defect the clip removes
+    two samples late it stays within the landed tolerance (measured: -0.33 to -0.47 m over
+    delay seeds 0-4 and 2119). The clip on the disturbance estimate
+    (service.guidance.estimation) took the same delays from -0.79 m to -0.34 m with the fixed
+    burn fraction 0.65; with the burn fraction derived from the announcement the unclipped
+    estimate stays inside too (-0.37 to -0.47 m), so the clip is a bound here, not a fix."""
+    for seed in (2119, 0, 1):
+        late = fly_late(1, 19, seed=seed, max_delay_samples=2.0)
+        assert late.landed, (seed, late)
+        assert late.min_glide_slope_margin_m > -0.5

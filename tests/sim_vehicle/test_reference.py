@@ -12,7 +12,9 @@ from tests.scenario_text import PAPER_VEHICLE_AND_MISSION
 
 REQUIRED_FIELDS = {
     "case", "ic", "fuel_kg", "status", "solve_s", "nodes", "iterations", "rx0_m", "rz0_m",
-    "vx0_m_s", "vz0_m_s", "lower_bound_kg", "resim_miss_m", "resim_landed",
+    "vx0_m_s", "vz0_m_s", "lower_bound_kg", "resim_miss_m", "resim_landed", "certified",
+    "solver_status", "solver_fuel_kg", "slack_max_m_s2", "slack_tolerance_m_s2",
+    "resim_speed_m_s",
 }  # fmt: skip
 
 SMALL = (
@@ -50,17 +52,22 @@ def test_json_records_to_stdout(small_scenario: Path) -> None:
         assert record["case"] == 2
         assert record["nodes"] == 100
     ok, bad = records
-    assert ok["status"] == "optimal"
+    assert ok["status"] == ok["solver_status"] == "optimal"
+    assert ok["certified"] is True
+    assert ok["slack_max_m_s2"] < 1e-3 * ok["slack_tolerance_m_s2"]
+    assert ok["fuel_kg"] == ok["solver_fuel_kg"]
     assert abs(ok["fuel_kg"] - 4266.0) / 4266.0 < 0.01  # FINDINGS.md section 4
     assert ok["solve_s"] > 0
     assert ok["resim_landed"] is True
     assert ok["resim_miss_m"] < 0.05
     # The infeasible IC is a record with its status, not a crash; NaN is written as null.
     assert "infeasible" in bad["status"]
+    assert bad["certified"] is False
     assert bad["fuel_kg"] is None
+    assert bad["slack_max_m_s2"] is None
     assert bad["resim_miss_m"] is None
     assert "case 2:" in done.stderr
-    assert "solved 1/2" in done.stderr
+    assert "solved 1/2, certified 1/2 (0 not lossless, 0 not landed" in done.stderr
 
 
 @pytest.mark.timeout(90)

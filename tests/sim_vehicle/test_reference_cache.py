@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from sim_vehicle import reference
+from sim_vehicle import certification, reference, reference_cache
 from sim_vehicle.campaign import WALL_FIELDS, CampaignConfig, fly_campaign
 from sim_vehicle.reference import draw_reference_settings
 from sim_vehicle.reference_cache import (
@@ -78,19 +78,39 @@ def test_the_key_follows_every_input() -> None:
     assert len({key, *others}) == 6
 
 
+def test_certification_and_the_format_are_in_the_key(monkeypatch: pytest.MonkeyPatch) -> None:
+    ic = InitialState(100.0, 1500.0, 10.0, -75.0)
+    settings = draw_reference_settings(50, 500)
+    fingerprint = solver_fingerprint(reference, certification)
+    key = reference_key(BASE.vehicle, BASE.mission, ic, settings, fingerprint)
+    assert settings["lossless_tolerance"] == certification.LOSSLESS_TOLERANCE
+    looser = {**settings, "lossless_tolerance": 1e-3}
+    assert reference_key(BASE.vehicle, BASE.mission, ic, looser, fingerprint) != key
+    assert fingerprint["source"] != solver_fingerprint(reference)["source"]
+    monkeypatch.setattr(reference_cache, "FORMAT", 1)  # entries made before certification
+    assert reference_key(BASE.vehicle, BASE.mission, ic, settings, fingerprint) != key
+
+
 def test_entries_round_trip_and_a_broken_one_is_a_miss(tmp_path: Path) -> None:
     cache = ReferenceCache(tmp_path)
-    solved = CachedReference("optimal", 1234.5678901234567, 100, 0.01)
-    unsolved = CachedReference("infeasible", math.nan, 500, 0.3)
+    solved = CachedReference(
+        "not_landed", 1234.5678901234567, 100, 0.01, "optimal", 1e-9, 1.5, 0.25, -2.0
+    )
+    nan = math.nan
+    unsolved = CachedReference("infeasible", nan, 500, 0.3, "infeasible", nan, nan, nan, nan)
     cache.put("ab" + "0" * 62, solved)
     cache.put("cd" + "0" * 62, unsolved)
     assert cache.get("ab" + "0" * 62) == solved
     got = cache.get("cd" + "0" * 62)
     assert got is not None
     assert got.status == "infeasible"
+    assert not got.certified
     assert math.isnan(got.fuel_kg)
+    assert math.isnan(got.open_loop_miss_m)
     path = tmp_path / "ab" / ("ab" + "0" * 62 + ".json")
-    assert json.loads(path.read_text())["fuel_kg"] == 1234.5678901234567
+    stored = json.loads(path.read_text())
+    assert stored["fuel_kg"] == 1234.5678901234567
+    assert (stored["status"], stored["solver_status"]) == ("not_landed", "optimal")
     path.write_text("{not json")
     assert cache.get("ab" + "0" * 62) is None
     assert cache.get("ef" + "0" * 62) is None
