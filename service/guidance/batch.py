@@ -90,14 +90,6 @@ class ProblemBatch:
         return np.tan(self.glide_slope_rad)  # libm's tan, as math.tan
 
     @functools.cached_property
-    def thrust_along_cone_normal_n(self) -> Array:
-        """(N,): [1, |tan(theta)|] . [F_x,max, F_z,max] (numpy's dot): the most thrust the box
-        has along the glide-slope cone's normal, on either side."""
-        normal = np.stack([np.ones(len(self)), abs(self.tan_glide_slope)], axis=-1)
-        dot: Array = np.matmul(normal[:, None, :], self.thrust_max_n[:, :, None])[:, 0, 0]
-        return dot
-
-    @functools.cached_property
     def gravity_up_m_s2(self) -> Array:
         """(N, 2): [0, g]."""
         return np.stack([np.zeros_like(self.gravity_m_s2), self.gravity_m_s2], axis=-1)

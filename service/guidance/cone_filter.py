@@ -84,8 +84,9 @@ class ConeFilter:
         terms[1] *= c
         h_dot, drift = terms[:, :, 1] + terms[:, :, 0]
         # |c| . F_max: the box's best thrust along grad h (either side)
-        fmax = problems.thrust_max_n
-        reach = self.braking_fraction * fmax[:, 0] + self.vertical_braking_fraction * t * fmax[:, 1]
+        reach = problems.derived(
+            ("cone", self.braking_fraction, self.vertical_braking_fraction), self._reach_n
+        )
         a_b = np.maximum(reach / m + drift, 1e-6)
         margin = h + self.slack_m
         if np.count_nonzero(margin == _ZERO):
@@ -98,6 +99,16 @@ class ConeFilter:
         if np.count_nonzero(braking):
             required = np.where(braking, required - a_b * h_dot / root, required)
         return c, m * (required - drift), h
+
+    def _reach_n(self, problems: ProblemBatch) -> Array:
+        """(N,): the thrust along grad h the barrier counts on, its shares of F_x,max and of
+        tan(theta) F_z,max."""
+        fmax = problems.thrust_max_n
+        t = problems.tan_glide_slope
+        reach: Array = (
+            self.braking_fraction * fmax[:, 0] + self.vertical_braking_fraction * t * fmax[:, 1]
+        )
+        return reach
 
     def constraint(
         self, obs: Observation, problem: GuidanceProblem, d_hat: Array

@@ -122,7 +122,7 @@ class _Fixed:
     """What the law derives from the problems, once per batch (ProblemBatch.derived): arrays
     axis first, (2, N) [x, z], or (N,)."""
 
-    def __init__(self, r_weights: tuple[float, float], burn: float | None, p: ProblemBatch):
+    def __init__(self, r_weights: tuple[float, float], p: ProblemBatch):
         R = np.array(r_weights, dtype=float)[:, None]
         n = len(p)
         F = p.thrust_max_xz
@@ -139,7 +139,6 @@ class _Fixed:
         """(3, 2, 1): the factors of q in -6 R q/T^3, -2 q g T/T^3 and 2 q v_aim/T^3."""
         self.gz = -p.gravity_m_s2
         self.half_gz = 0.5 * self.gz
-        self.gated = burn is not None
         self.gravity_vector = p.gravity_vector_m_s2
         self.tan = p.tan_glide_slope
 
@@ -292,7 +291,7 @@ def critic_regressor(
     held fixed; ``schedule`` is the demand's gain schedule (:func:`scheduled_gain`); with
     ``gate`` the demand aims at that braking gate (held fixed) instead of the target."""
     weights = (float(r_weights[0]), float(r_weights[1]))
-    fx = _Fixed(weights, None, ProblemBatch.of([problem]))
+    fx = _Fixed(weights, ProblemBatch.of([problem]))
     aim = None
     if gate is not None:
         state = np.array([[gate.x_m, gate.z_m], [gate.vx_m_s, gate.vz_m_s]], dtype=float)
@@ -513,13 +512,13 @@ class Critic(OneVehicle):
         """:meth:`step_many` for a caller that has floating-point errors ignored already."""
         n = len(obs)
         fx: _Fixed = problems.derived(
-            ("critic", self.r_weights, self.braking_gate),
-            lambda p: _Fixed(self.r_weights, self.braking_gate, p),
+            ("critic", self.r_weights), lambda p: _Fixed(self.r_weights, p)
         )
         t_go = time_to_go_s(problems, obs.t_s, self.t_go_floor_s)
         aim: _Aim | None = None
         braking = state.braking
-        if fx.gated:
+        gated = self.braking_gate is not None
+        if gated:
             learning = state.has_previous & braking  # the aim is fixed: learn
             if np.count_nonzero(braking) < n:
                 # the gate, until the final burn begins (latched), the gate is
@@ -570,7 +569,7 @@ class Critic(OneVehicle):
         )
         extra = {
             "burn_fraction": state.burn_n / problems.fz_max_n,
-            "no_gate": np.isnan(state.burn_n) if fx.gated else np.zeros(n, dtype=bool),
+            "no_gate": np.isnan(state.burn_n) if gated else np.zeros(n, dtype=bool),
         }
         return new, force, StepInfoBatch(adaptive.weights, residual, d_hat, extra)
 
