@@ -9,8 +9,15 @@ in the thrust u,
     (tan(theta) u_z - s u_x) / m >= b,      s = sign(rx - x*),
 
 and the filter returns the thrust inside the box that satisfies it and is nearest (in box-
-normalised units) to the law's command. When the inequality cannot be met inside the box it
-returns the box corner that does best. The filter is pure and keeps no state of its own.
+normalised units) to the law's command. The command is held until the next sample, so where
+the hold dt is known (the spacing of the last two samples) the filter asks the held command
+for h2(t + dt) >= (1 - alpha dt) h2(t) instead, with the drift and the commanded acceleration
+along grad h constant over the hold: one quadratic in the acceleration, whose root tends to
+the continuous inequality as dt -> 0. Enforced at the samples only, the continuous form lets
+the approach overshoot between samples where the braking curve steepens near the edge (case 1
+IC 19 left the cone by 0.64 m at dt = 0.1 s, docs/critic.md). When the inequality cannot be
+met inside the box the filter returns the box corner that does best. It is pure and keeps no
+state of its own.
 
 It works on N vehicles at once (arrays (N,), (N, 2)), element by element; the dot products are
 numpy's (BLAS) per row.
@@ -53,14 +60,24 @@ class ConeFilter:
     slack_m: float = 0.25
 
     def constraint_many(
-        self, obs: ObservationBatch, problems: ProblemBatch, d_hat: Array
+        self,
+        obs: ObservationBatch,
+        problems: ProblemBatch,
+        d_hat: Array,
+        hold_s: Array | None = None,
     ) -> tuple[Array, Array, Array]:
-        """(c (N, 2), b (N,), h (N,)): the filter needs c . u >= b; h is the cone margin."""
+        """(c (N, 2), b (N,), h (N,)): the filter needs c . u >= b; h is the cone margin.
+        ``hold_s`` (N,): how long each command will be held (<= 0 or None: unknown, the
+        continuous form)."""
         with np.errstate(all="ignore"):
-            return self.constraint_unchecked(obs, problems, d_hat)
+            return self.constraint_unchecked(obs, problems, d_hat, hold_s)
 
     def constraint_unchecked(
-        self, obs: ObservationBatch, problems: ProblemBatch, d_hat: Array
+        self,
+        obs: ObservationBatch,
+        problems: ProblemBatch,
+        d_hat: Array,
+        hold_s: Array | None = None,
     ) -> tuple[Array, Array, Array]:
         """:meth:`constraint_many` for a caller that has floating-point errors ignored."""
         n = len(obs)
@@ -98,7 +115,30 @@ class ConeFilter:
         braking = (root > 1e-9) & (h_dot < _ZERO)
         if np.count_nonzero(braking):
             required = np.where(braking, required - a_b * h_dot / root, required)
+        if hold_s is not None:
+            held = hold_s > _ZERO
+            if np.count_nonzero(held):
+                required = np.where(
+                    held, self._held_required(h, h_dot, a_b, root, hold_s), required
+                )
         return c, m * (required - drift), h
+
+    def _held_required(self, h: Array, h_dot: Array, a_b: Array, root: Array, dt: Array) -> Array:
+        """The least acceleration x along grad h that, held for dt, gives h2(t + dt) >=
+        (1 - alpha dt) h2(t): the zero-order-hold form of hdot2 >= -alpha h2 (dt at most
+        1/alpha, where the target becomes 0). With D = hdot - (1 - alpha dt) h2 and
+        q = h + slack + hdot dt, it needs (D + x dt)^2 <= 2 a_b (q + x dt^2 / 2) wherever
+        D + x dt < 0: the smaller root of that quadratic when 2 q >= D dt, otherwise the least
+        x that keeps h(t + dt) + slack >= 0. Outside the slack (h + slack <= 0, where h2 is
+        hdot, as in the continuous form) it is x = -D / dt = -alpha hdot."""
+        dt = np.minimum(dt, 1.0 / self.alpha_per_s)
+        gap = h_dot - (1.0 - self.alpha_per_s * dt) * (h_dot + root)
+        ahead = h + self.slack_m + h_dot * dt
+        disc = a_b * (a_b * dt * dt - 4.0 * gap * dt + 8.0 * ahead)
+        crossing = (a_b * dt - 2.0 * gap - np.sqrt(np.maximum(disc, 0.0))) / (2.0 * dt)
+        inside = np.where(2.0 * ahead >= gap * dt, crossing, -2.0 * ahead / (dt * dt))
+        held: Array = np.where(h + self.slack_m > _ZERO, inside, -gap / dt)
+        return held
 
     def _reach_n(self, problems: ProblemBatch) -> Array:
         """(N,): the thrust along grad h the barrier counts on, its shares of F_x,max and of
@@ -111,13 +151,14 @@ class ConeFilter:
         return reach
 
     def constraint(
-        self, obs: Observation, problem: GuidanceProblem, d_hat: Array
+        self, obs: Observation, problem: GuidanceProblem, d_hat: Array, hold_s: float = 0.0
     ) -> tuple[Array, float, float]:
         """:meth:`constraint_many` for one vehicle: (c (2,), b, h)."""
         c, b, h = self.constraint_many(
             ObservationBatch.of([obs]),
             ProblemBatch.of([problem]),
             np.asarray(d_hat, dtype=float).reshape(1, 2),
+            np.array([hold_s]),
         )
         return c[0], float(b[0]), float(h[0])
 
@@ -233,7 +274,8 @@ class Filtered(OneVehicle):
             d_hat, _ = disturbance_unchecked(
                 state.previous, state.has_previous, obs, state.last_force_n, problems.gravity_m_s2
             )
-        c, b, h = self.cone.constraint_unchecked(obs, problems, d_hat)
+        hold = np.where(state.has_previous, obs.t_s - state.previous.t_s, 0.0)
+        c, b, h = self.cone.constraint_unchecked(obs, problems, d_hat, hold)
         fmax = problems.thrust_max_n
         # a law whose commands never leave the box needs no clip (it would return them as
         # they are)

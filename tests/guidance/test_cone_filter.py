@@ -4,7 +4,7 @@ best corner where it cannot; one vehicle's answer is its row of any batch."""
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from service.guidance.batch import ObservationBatch, ProblemBatch
@@ -71,3 +71,48 @@ def test_each_row_of_a_batch_is_the_vehicle_alone(rows: list) -> None:
         )
         np.testing.assert_array_equal(alone, u[i])
         assert ok == feasible[i]
+
+
+def _after_hold(h: float, h_dot: float, x: float, dt: float, a_b: float, slack: float) -> tuple:
+    """(h + slack, h2) after the acceleration x along grad h is held for dt."""
+    margin = h + h_dot * dt + 0.5 * x * dt * dt + slack
+    return margin, h_dot + x * dt + np.sqrt(2.0 * a_b * max(margin, 0.0))
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    h=st.floats(-0.2, 500.0),
+    h_dot=st.floats(-100.0, 100.0),
+    a_b=st.floats(0.05, 60.0),
+    dt=st.floats(0.01, 0.5),
+)
+def test_the_held_command_is_the_least_that_keeps_the_barrier_after_the_hold(
+    h: float, h_dot: float, a_b: float, dt: float
+) -> None:
+    cone = ConeFilter()
+    root = np.sqrt(2.0 * a_b * max(h + cone.slack_m, 0.0))
+    (x,) = cone._held_required(
+        np.array([h]), np.array([h_dot]), np.array([a_b]), np.array([root]), np.array([dt])
+    )
+    target = (1.0 - cone.alpha_per_s * dt) * (h_dot + root)
+    scale = 1e-7 * (1.0 + abs(h_dot) + abs(x) * dt + root)
+    margin, h2 = _after_hold(h, h_dot, x, dt, a_b, cone.slack_m)
+    assert margin >= -1e-9 * (1.0 + abs(h) + abs(h_dot) * dt)
+    assert h2 >= target - scale
+    less = x - 1e-4 * (1.0 + abs(x))
+    margin, h2 = _after_hold(h, h_dot, less, dt, a_b, cone.slack_m)
+    assert margin < 0.0 or h2 < target
+
+
+@settings(max_examples=200, deadline=None)
+@given(obs=observations, d=disturbances)
+def test_the_held_form_tends_to_the_continuous_one(obs: Observation, d: np.ndarray) -> None:
+    """Where the lander approaches the cone's edge (hdot < 0); receding, the continuous form
+    leaves out the (helping) derivative of the braking term, the held form does not."""
+    cone = ConeFilter()
+    c, b, _ = cone.constraint(obs, PROBLEM, d)
+    assume(float(np.dot(c, obs.v_m_s)) < 0.0)
+    c_held, b_held, _ = cone.constraint(obs, PROBLEM, d, hold_s=1e-7)
+    np.testing.assert_array_equal(c, c_held)
+    scale = float(obs.mass_kg) * (1.0 + abs(b) / float(obs.mass_kg))
+    assert abs(b_held - b) <= 1e-3 * scale
