@@ -23,13 +23,11 @@ vehicle's own limits, fuel value or tf, measured on the shipped families of
   per m/s it provides (a soft limit), so a re-plan that needs it uses it rather than failing.
   A fixed 10 % over the last 10 s (no longer selectable) landed the paper's ICs but cost fuel
   on short descents with no disturbance at all, where the optimum burns at nearly full thrust,
-  and a 10 s window left a 25 s descent's final burn unprotected. The floor is a compromise
-  between two failures, on the draws of ``docs/lab/families.md``: with 2 %, a light lander's
-  lofted plans (1.5 s nodes) schedule final burns at 98 % of F_z,max, fall behind them and
-  re-plan infeasible (7 of 196 certified calm ``gfold_light`` draws crash); with 5 %
-  (``{"fz_headroom": 0.05}``), the heavy lander, which needs most of its margin, keeps too much
-  of it back with its disturbance on (156 of 200 landed against 188). Neither is solved by
-  the floor.
+  and a 10 s window left a 25 s descent's final burn unprotected. The floor is small
+  because the heavy lander needs most of its margin: with 5 % (``{"fz_headroom": 0.05}``) it
+  keeps too much of it back with its disturbance on (``pdg campaign --scenario
+  sim_vehicle/scenarios/heavy_low_twr.toml --draws 200 --seed 0 --law convex``: 147 of 200
+  landed against 181 with 2 %).
 * **Soft terminal condition.** r(tf) = r* and v(tf) = 0 become L1 penalties of
   ``miss_penalty`` (60) times m / c per m/s and, per metre, the same over one re-plan period:
   an exact penalty scaled to the vehicle (a fixed 1000 kg per m and per m/s is 1160 times a
@@ -324,9 +322,13 @@ class Convex(OneVehicle):
     # ------------------------------------------------------------------ commands
     @staticmethod
     def _track(plan: ConvexPlan, obs: Observation) -> Array:
-        """The planned thrust acceleration of the node that contains the current time."""
+        """The planned thrust acceleration of the node that contains the current time. A
+        sample on a node's start counts as in it within a millionth of a node: sample times are
+        decimal (55.4 - 55.0 is 0.3999... in binary), and flying the node before instead
+        delays a final burn by a sample, which at the edge of the thrust limit makes every
+        later re-plan infeasible (it crashed 11 of 199 calm ``gfold_light`` draws)."""
         n = len(plan.u_m_s2)
-        k = int(min(max(math.floor((obs.t_s - plan.t0_s) / plan.interval_s), 0), n - 1))
+        k = int(min(max(math.floor((obs.t_s - plan.t0_s) / plan.interval_s + 1e-6), 0), n - 1))
         return np.asarray(plan.u_m_s2[k], dtype=float)
 
     def _zemzev(self, obs: Observation, problem: GuidanceProblem, disturbance: Array) -> Array:

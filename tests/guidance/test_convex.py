@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from service.guidance import make_law
-from service.guidance.convex import Convex, ConvexState, ConvexStates
+from service.guidance.convex import Convex, ConvexPlan, ConvexState, ConvexStates
 from service.guidance.problem import Observation
 from sim_vehicle.closed_loop import fly, guidance_problem, ic_rng
 from sim_vehicle.reference import solve_reference
@@ -141,3 +141,21 @@ def test_lands_one_paper_ic_with_disturbance_near_the_fuel_optimum() -> None:
     assert out.touchdown_speed_m_s < 1.0
     reference = solve_reference(SCENARIO, ic, nodes=100)
     assert out.fuel_kg / reference.fuel_kg <= 1.02
+
+
+@pytest.mark.timeout(10)
+def test_a_sample_on_a_nodes_start_flies_that_node() -> None:
+    """Sample times are decimal: 55.4 - 55.0 is 0.39999... in binary, which must not select the
+    node before the one starting at 55.4 s."""
+    n = 5
+    u = np.arange(2.0 * n).reshape(n, 2)
+    plan = ConvexPlan(55.0, 0.4, np.zeros((n + 1, 2)), np.zeros((n + 1, 2)), u, np.zeros((n, 2)),
+                      np.zeros(n + 1))  # fmt: skip
+    for k, t in enumerate((55.0, 55.4, 55.8, 56.2, 56.6)):
+        np.testing.assert_array_equal(
+            Convex._track(plan, _obs(t, (0.0, 1.0), (0.0, 0.0), WET)), u[k]
+        )
+        np.testing.assert_array_equal(
+            Convex._track(plan, _obs(t + 0.2, (0.0, 1.0), (0.0, 0.0), WET)), u[k]
+        )
+    assert (55.4 - 55.0) / 0.4 < 1.0  # the rounding the lookup has to absorb
