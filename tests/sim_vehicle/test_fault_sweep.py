@@ -124,16 +124,13 @@ def test_bench_flies_a_small_sweep_through_outages_and_a_service_restart(tmp_pat
     assert grid[0]["crashed"] == 0
     assert (out / "plots" / "grid.png").stat().st_size > 0
     assert "| outages | final-5s |" in (out / "sweep.md").read_text()
-    # a 5 s outage at either worst moment: no crash, failsafe reported; the final one inside
-    # the cone tolerance. The early one leaves the cone (measured -1.40 m; -0.5 m held with the
-    # fixed burn fraction 0.65): the cone rider starts its outage moving out of the cone, and
-    # with the derived burn fraction the filter has less vertical thrust to spare when the link
-    # is back.
+    # a 5 s outage at either worst moment: no crash, failsafe reported, inside the cone
+    # tolerance (the cone rider starts the early outage moving out of the cone)
     assert {c["moment"] for c in outages} == {"early", "final"}
     for cell in outages:
         assert cell["crashed"] == 0
         assert cell["errors"] == 0
-        assert cell["min_cone_margin_m"] >= (-0.5 if cell["moment"] == "final" else -2.0)
+        assert cell["min_cone_margin_m"] >= -0.5
         start, end = cell["outage_s"]
         (response,) = cell["responses"]
         assert start <= response["hold_s"] <= response["fallback_s"] < end
