@@ -52,12 +52,14 @@ class ConeFilter:
     times the final burn's net deceleration, so the vertical share has to exceed the burn's
     fraction of F_z,max (docs/critic.md item 10), while the lateral share stays at half;
     slack_m: how far outside the cone the filter tolerates (inside the 0.5 m of the ``landed``
-    definition)."""
+    definition); zero_order_hold: enforce the barrier over the hold to the next sample where it
+    is known (False: the continuous form at every sample)."""
 
     alpha_per_s: float = 1.0
     braking_fraction: float = 0.5
     vertical_braking_fraction: float = 0.9
     slack_m: float = 0.25
+    zero_order_hold: bool = True
 
     def constraint_many(
         self,
@@ -274,7 +276,9 @@ class Filtered(OneVehicle):
             d_hat, _ = disturbance_unchecked(
                 state.previous, state.has_previous, obs, state.last_force_n, problems.gravity_m_s2
             )
-        hold = np.where(state.has_previous, obs.t_s - state.previous.t_s, 0.0)
+        hold = None
+        if self.cone.zero_order_hold:
+            hold = np.where(state.has_previous, obs.t_s - state.previous.t_s, 0.0)
         c, b, h = self.cone.constraint_unchecked(obs, problems, d_hat, hold)
         fmax = problems.thrust_max_n
         # a law whose commands never leave the box needs no clip (it would return them as

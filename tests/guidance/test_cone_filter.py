@@ -4,13 +4,15 @@ best corner where it cannot; one vehicle's answer is its row of any batch."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from service.guidance import make_law
 from service.guidance.batch import ObservationBatch, ProblemBatch
 from service.guidance.cone_filter import ConeFilter, project_to_box_halfplane
 from service.guidance.problem import GuidanceProblem, Observation
-from sim_vehicle.closed_loop import guidance_problem
+from sim_vehicle.closed_loop import fly, guidance_problem, ic_rng
 from sim_vehicle.scenario import load_scenario
 
 _SCENARIO = load_scenario()
@@ -116,3 +118,19 @@ def test_the_held_form_tends_to_the_continuous_one(obs: Observation, d: np.ndarr
     np.testing.assert_array_equal(c, c_held)
     scale = float(obs.mass_kg) * (1.0 + abs(b) / float(obs.mass_kg))
     assert abs(b_held - b) <= 1e-3 * scale
+
+
+@pytest.mark.timeout(60)
+def test_the_cone_rider_stays_inside_the_landed_tolerance_with_the_held_barrier() -> None:
+    """Case 1 IC 19 rides the cone's edge from 5 s on; the held barrier keeps it within the
+    filter's slack, where the continuous form (``zero_order_hold`` False) overshoots it."""
+    margins = {}
+    for held in (True, False):
+        law = make_law("critic-cone", cone={"zero_order_hold": held})
+        ic = _SCENARIO.case(1).initial_states[19]
+        result = fly(law, _SCENARIO.vehicle, _SCENARIO.mission, _SCENARIO.disturbance, ic,
+                     ic_rng(0, 1, 19))  # fmt: skip
+        margins[held] = result.outcome.min_glide_slope_margin_m
+        assert result.outcome.precise
+    assert margins[True] >= -ConeFilter().slack_m - 0.01
+    assert margins[False] < margins[True]
