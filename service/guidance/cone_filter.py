@@ -113,16 +113,21 @@ class ConeFilter:
         else:
             np.maximum(margin, _ZERO, out=margin)  # the same where no margin is a zero
         root = np.sqrt(_TWO * a_b * margin)
+        held_rows = None
+        if hold_s is not None:
+            held = hold_s > _ZERO
+            count = np.count_nonzero(held)
+            if count == n:  # every row held: the continuous form is not needed
+                required = self._held_required(h, h_dot, a_b, root, hold_s)
+                return c, m * (required - drift), h
+            if count:
+                held_rows = (held, self._held_required(h, h_dot, a_b, root, hold_s))
         required = -self.alpha_per_s * (h_dot + root)
         braking = (root > 1e-9) & (h_dot < _ZERO)
         if np.count_nonzero(braking):
             required = np.where(braking, required - a_b * h_dot / root, required)
-        if hold_s is not None:
-            held = hold_s > _ZERO
-            if np.count_nonzero(held):
-                required = np.where(
-                    held, self._held_required(h, h_dot, a_b, root, hold_s), required
-                )
+        if held_rows is not None:
+            required = np.where(held_rows[0], held_rows[1], required)
         return c, m * (required - drift), h
 
     def _held_required(self, h: Array, h_dot: Array, a_b: Array, root: Array, dt: Array) -> Array:
